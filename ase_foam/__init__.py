@@ -1,0 +1,29 @@
+"""ase_foam: ripening wet foams and jammed soft spheres, as an ASE plugin.
+
+The pipeline, one concept a module:
+
+- :mod:`ase_foam.geometry`   boxes, dimension, minimum image, volumes <-> radii
+- :mod:`ase_foam.neighbors`  polydisperse cell list + Verlet buffer (numba)
+- :mod:`ase_foam.kernels`    numba pair loops: energy, forces, virials, fluxes, Hessian
+- :mod:`ase_foam.calculator` the ASE Calculator, a thin adapter to the kernels
+- :mod:`ase_foam.build`      Weibull radii, random foams
+- :mod:`ase_foam.stability`  lambda_max and explicit step limits
+"""
+
+from .build import foam_from_positions, random_foam, weibull_radii
+from .calculator import BubbleCalculator
+from .geometry import RADII, FoamInputError, MinimumImageError, packing_fraction
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "RADII",
+    "BubbleCalculator",
+    "FoamInputError",
+    "MinimumImageError",
+    "__version__",
+    "foam_from_positions",
+    "packing_fraction",
+    "random_foam",
+    "weibull_radii",
+]

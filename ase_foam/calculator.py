@@ -1,0 +1,314 @@
+"""ASE Calculator for the polydisperse harmonic bubble model.
+
+A thin adapter: it validates the Atoms, keeps a buffered neighbour list alive
+between calls and hands plain arrays to the numba loops of
+:mod:`ase_foam.kernels`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from ase import Atoms
+from ase.calculators.calculator import Calculator, all_changes
+
+from . import kernels
+from .geometry import (
+    RADII,
+    Box,
+    FoamInputError,
+    check_minimum_image,
+    check_positions,
+    dimension_of,
+    get_radii,
+    make_box,
+)
+from .neighbors import VerletList
+
+
+class CoincidentBubblesError(FoamInputError):
+    """Two overlapping bubbles sit at exactly the same position (no force direction)."""
+
+
+@dataclass
+class FoamState:
+    """Validated arrays of one configuration, as the kernels take them."""
+
+    positions: np.ndarray
+    radii: np.ndarray
+    box: Box
+
+    @property
+    def n(self) -> int:
+        return len(self.radii)
+
+
+def foam_state(atoms: Atoms) -> FoamState:
+    """Validate ``atoms`` as a foam and return its arrays (no copies where avoidable)."""
+    dim = dimension_of(atoms)
+    box = make_box(atoms.cell.array, dim)
+    radii = get_radii(atoms)
+    pos = np.ascontiguousarray(atoms.positions, dtype=np.float64)
+    check_positions(pos, dim, radii)
+    if dim == 2:
+        pos = pos.copy()
+        pos[:, 2] = 0.0  # a 2D foam has no z: distances are in-plane
+    check_minimum_image(radii, box)
+    return FoamState(pos, radii, box)
+
+
+def raise_if_coincident(status: np.ndarray, positions: np.ndarray) -> None:
+    if status[0] >= 0:
+        i, j = int(status[0]), int(status[1])
+        raise CoincidentBubblesError(
+            f"bubbles {i} and {j} overlap with coincident centres at {positions[i].tolist()}: "
+            "the contact force has no direction. Displace one of them (e.g. atoms.rattle)"
+        )
+
+
+class BubbleCalculator(Calculator):
+    """Polydisperse harmonic bubble model (Durian's bubble model).
+
+    Pair energy ``V = (epsilon/2) (1 - r/(a_i + a_j))^2`` for overlapping
+    bubbles, zero otherwise. Radii come from ``atoms.arrays['radii']``; a
+    change of radii alone triggers a recomputation.
+
+    Properties (ASE conventions):
+
+    ``energy``, ``free_energy``
+        Total energy U (units of epsilon); ``free_energy`` equals ``energy``.
+    ``energies``
+        Per-bubble energy, half of each pair energy to each partner.
+    ``forces``
+        (N, 3); zero along z for a 2D foam.
+    ``stress``
+        ASE's ``(1/V) dU/d(strain)`` in Voigt order (xx, yy, zz, yz, xz, xy),
+        ``= -(1/V) sum_pairs r_ij (x) F_ij``; compression is negative. ``V`` is
+        the box volume in 3D and its area in 2D (the nominal third cell vector
+        plays no part, so 2D stress is energy per area).
+    ``stresses``
+        (N, 6) per-bubble share with ``stresses.sum(axis=0) == stress``. The
+        paper's bubble stress ``sigma_i = -1/2 sum_j r_ij (x) F_ij`` (units of
+        energy) is ``V * stresses[i]``.
+
+    Only what is asked for is computed: energy and forces share one pass;
+    per-bubble energies, the global virial and per-bubble virials are added
+    only when their property is requested.
+
+    Parameters
+    ----------
+    epsilon : float
+        Interaction energy scale eps (default 1). All energies and stresses
+        scale linearly with it.
+    skin : float
+        Verlet buffer r_buffer as a fraction of the mean radius (default 0.3).
+        Affects speed only, never results.
+    cell_size : float or None
+        Cell side l_c of the cell list (length units); None uses the mean
+        radius, as the paper does. Affects speed only.
+    """
+
+    implemented_properties = ["energy", "free_energy", "energies", "forces", "stress", "stresses"]
+    default_parameters = {"epsilon": 1.0, "skin": 0.3, "cell_size": None}
+    nolabel = True
+
+    def __init__(self, **kwargs):
+        Calculator.__init__(self, **kwargs)
+        self._check_parameters()
+        self.nl = VerletList(self.parameters["skin"], self.parameters["cell_size"])
+        self.n_kernel_calls = 0
+
+    def _check_parameters(self) -> None:
+        eps = self.parameters["epsilon"]
+        if not (np.isfinite(eps) and eps > 0):
+            raise ValueError(f"epsilon={eps!r}: the interaction energy scale must be finite and > 0")
+
+    def set(self, **kwargs):
+        changed = Calculator.set(self, **kwargs)
+        self._check_parameters()
+        if "skin" in changed or "cell_size" in changed:
+            self.nl = VerletList(self.parameters["skin"], self.parameters["cell_size"])
+        return changed
+
+    # ASE compares positions, numbers, cell, pbc, charges and magmoms only.
+    def check_state(self, atoms: Atoms, tol: float = 1e-15) -> list[str]:
+        changes = Calculator.check_state(self, atoms, tol)
+        if self.atoms is not None and "radii" not in changes:
+            old = self.atoms.arrays.get(RADII)
+            new = atoms.arrays.get(RADII)
+            if old is None or new is None or old.shape != new.shape or not np.array_equal(old, new):
+                changes.append("radii")
+        return changes
+
+    # ------------------------------------------------------------------ core
+    def state(self, atoms: Atoms | None = None) -> FoamState:
+        """Validated arrays of ``atoms`` with the neighbour list brought up to date."""
+        atoms = self._atoms_or_last(atoms)
+        st = foam_state(atoms)
+        self.nl.update(st.positions, st.radii, st.box)
+        return st
+
+    def _atoms_or_last(self, atoms: Atoms | None) -> Atoms:
+        if atoms is None:
+            atoms = self.atoms
+        if atoms is None:
+            raise ValueError("no atoms: pass atoms or attach this calculator and compute first")
+        return atoms
+
+    def calculate(self, atoms=None, properties=("energy",), system_changes=all_changes):
+        Calculator.calculate(self, atoms, properties, system_changes)
+        st = self.state(self.atoms)
+        n = st.n
+        want_energies = "energies" in properties
+        want_virial = "stress" in properties
+        want_bubble = "stresses" in properties
+        forces = np.zeros((n, 3))
+        energies = np.zeros(n if want_energies else 0)
+        virial = np.zeros(6)
+        bubble = np.zeros((n if want_bubble else 0, 6))
+        status = np.full(2, -1, dtype=np.int64)
+        nl = self.nl
+        eps = float(self.parameters["epsilon"])
+        if want_energies or want_virial or want_bubble:
+            energy = kernels.pair_properties(
+                st.positions,
+                st.radii,
+                st.box.H,
+                st.box.Hinv,
+                st.box.ortho,
+                nl.offsets,
+                nl.partners,
+                eps,
+                forces,
+                energies,
+                virial,
+                bubble,
+                want_energies,
+                want_virial,
+                want_bubble,
+                status,
+            )
+        else:
+            energy = kernels.energy_forces(
+                st.positions,
+                st.radii,
+                st.box.H,
+                st.box.Hinv,
+                st.box.ortho,
+                nl.offsets,
+                nl.partners,
+                eps,
+                forces,
+                status,
+            )
+        self.n_kernel_calls += 1
+        raise_if_coincident(status, st.positions)
+        self.results["energy"] = energy
+        self.results["free_energy"] = energy
+        self.results["forces"] = forces
+        if want_energies:
+            self.results["energies"] = energies
+        if want_virial:
+            self.results["stress"] = -virial / st.box.measure
+        if want_bubble:
+            self.results["stresses"] = -bubble / st.box.measure
+
+    # ------------------------------------------------------- contacts, z
+    def get_contacts(self, atoms: Atoms | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Contacting pairs ``(M, 2)`` (each once) and their centre distances ``(M,)``."""
+        st = self.state(atoms)
+        nl = self.nl
+        z = np.zeros(st.n, dtype=np.int64)
+        m = kernels.count_contacts(
+            st.positions, st.radii, st.box.H, st.box.Hinv, st.box.ortho, nl.offsets, nl.partners, z
+        )
+        ci = np.empty(m, dtype=np.int64)
+        cj = np.empty(m, dtype=np.int64)
+        dist = np.empty(m)
+        kernels.contact_pairs(
+            st.positions, st.radii, st.box.H, st.box.Hinv, st.box.ortho, nl.offsets, nl.partners, m, ci, cj, dist
+        )
+        return np.stack([ci, cj], axis=1), dist
+
+    def get_coordination(self, atoms: Atoms | None = None) -> np.ndarray:
+        """Coordination numbers z_i (number of overlapping partners)."""
+        st = self.state(atoms)
+        nl = self.nl
+        z = np.zeros(st.n, dtype=np.int64)
+        kernels.count_contacts(st.positions, st.radii, st.box.H, st.box.Hinv, st.box.ortho, nl.offsets, nl.partners, z)
+        return z
+
+    def get_rattlers(self, atoms: Atoms | None = None) -> np.ndarray:
+        """Boolean mask of rattlers, bubbles with z_i < d + 1 (fewer than 4 contacts in 3D)."""
+        atoms = self._atoms_or_last(atoms)
+        return self.get_coordination(atoms) < dimension_of(atoms) + 1
+
+    # ---------------------------------------------------------- Hessian
+    def get_hessian(self, atoms: Atoms | None = None) -> sp.csr_matrix:
+        """Analytic Hessian d^2U/dr dr at fixed radii, sparse (dN x dN), symmetric.
+
+        Degrees of freedom are ordered bubble-major: (x_0, y_0[, z_0], x_1, ...).
+        """
+        st = self.state(atoms)
+        nl = self.nl
+        dim = st.box.dim
+        status = np.full(2, -1, dtype=np.int64)
+        rows, cols, vals = kernels.hessian_coo(
+            st.positions,
+            st.radii,
+            st.box.H,
+            st.box.Hinv,
+            st.box.ortho,
+            dim,
+            nl.offsets,
+            nl.partners,
+            float(self.parameters["epsilon"]),
+            status,
+        )
+        raise_if_coincident(status, st.positions)
+        size = dim * st.n
+        return sp.coo_matrix((vals, (rows, cols)), shape=(size, size)).tocsr()
+
+    def hessian_vector_product(self, v: np.ndarray, atoms: Atoms | None = None) -> np.ndarray:
+        """``H @ v`` without forming H; ``v`` of shape (N, 3) or flat (dN,)."""
+        st = self.state(atoms)
+        dim = st.box.dim
+        v = np.asarray(v, dtype=np.float64)
+        flat = v.ndim == 1
+        if flat:
+            if v.size != dim * st.n:
+                raise ValueError(f"v has {v.size} entries; expected dim * N = {dim * st.n}")
+            v3 = np.zeros((st.n, 3))
+            v3[:, :dim] = v.reshape(st.n, dim)
+        else:
+            if v.shape != (st.n, 3):
+                raise ValueError(f"v has shape {v.shape}; expected ({st.n}, 3)")
+            v3 = np.ascontiguousarray(v)
+        out = np.zeros((st.n, 3))
+        nl = self.nl
+        kernels.hessian_matvec(
+            st.positions,
+            st.radii,
+            st.box.H,
+            st.box.Hinv,
+            st.box.ortho,
+            dim,
+            nl.offsets,
+            nl.partners,
+            float(self.parameters["epsilon"]),
+            v3,
+            out,
+        )
+        return out[:, :dim].ravel() if flat else out
+
+    def get_lambda_max(self, atoms: Atoms | None = None, tol: float = 1e-8) -> float:
+        """Largest Hessian eigenvalue lambda_max (Lanczos on the matrix-free product).
+
+        Sets the explicit Euler stability limit dt < 2 xi / lambda_max.
+        """
+        from .stability import lambda_max
+
+        atoms = self._atoms_or_last(atoms)
+        return lambda_max(self, atoms, tol=tol)

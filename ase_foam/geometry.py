@@ -1,0 +1,254 @@
+"""Boxes, dimension, minimum image and bubble volumes.
+
+A foam lives in a periodic box. ``ase_foam`` reads everything it needs from an
+:class:`ase.Atoms`:
+
+* the dimension ``d`` from ``pbc``: ``(True, True, True)`` is a 3D foam,
+  ``(True, True, False)`` a 2D foam whose bubbles lie in the xy plane (all z
+  equal; the third cell vector is nominal and only makes ASE happy);
+* the box from ``cell``. Orthorhombic boxes take a fast path; a general
+  (triclinic) cell is accepted by the Calculator, so that ASE's strain-based
+  tools (``calculate_numerical_stress``, cell filters) work, as long as it is
+  not so skewed that the minimum-image convention breaks;
+* the radii ``a_i`` from ``atoms.arrays['radii']``.
+
+The "measure" of the box is its volume in 3D and its area ``|a x b|`` in 2D;
+every per-volume quantity of a 2D foam (stress, packing fraction) is per area.
+
+Positions are never wrapped here: minimum-image differences make unwrapped
+coordinates as good as wrapped ones for forces and much better for
+displacements.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from ase import Atoms
+
+RADII = "radii"
+"""The one name of the per-bubble radius array, in ``atoms.arrays``."""
+
+
+class FoamInputError(ValueError):
+    """A foam (atoms, radii or cell) the package cannot simulate correctly."""
+
+
+class MinimumImageError(FoamInputError):
+    """Two bubbles are large enough to touch through two periodic images."""
+
+
+@dataclass(frozen=True)
+class Box:
+    """A periodic simulation box in the form the kernels use.
+
+    Attributes
+    ----------
+    H : (3, 3) float array
+        Cell matrix, rows are the cell vectors (as ``atoms.cell``).
+    Hinv : (3, 3) float array
+        Its inverse, so that fractional coordinates are ``r @ Hinv``.
+    dim : int
+        2 or 3.
+    ortho : bool
+        True when ``H`` is diagonal (the fast path).
+    heights : (3,) float array
+        Perpendicular distances between opposite faces; in 2D the third is
+        ``inf``. Minimum image holds for pairs closer than ``min(heights)/2``.
+    measure : float
+        Box volume (3D) or area (2D).
+    """
+
+    H: np.ndarray
+    Hinv: np.ndarray
+    dim: int
+    ortho: bool
+    heights: np.ndarray
+    measure: float
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """Lengths of the cell vectors."""
+        return np.linalg.norm(self.H, axis=1)
+
+    @property
+    def min_height(self) -> float:
+        return float(np.min(self.heights[: self.dim]))
+
+
+def dimension_of(atoms: Atoms) -> int:
+    """Foam dimension from ``atoms.pbc``: 3 for (T, T, T), 2 for (T, T, F)."""
+    pbc = tuple(bool(p) for p in atoms.pbc)
+    if pbc == (True, True, True):
+        return 3
+    if pbc == (True, True, False):
+        return 2
+    raise FoamInputError(
+        f"pbc={pbc} is not a foam box: use pbc=(True, True, True) for a 3D foam "
+        "or pbc=(True, True, False) for a 2D foam in the xy plane"
+    )
+
+
+def make_box(cell: np.ndarray, dim: int) -> Box:
+    """Validate a cell for a ``dim``-dimensional periodic foam and build a :class:`Box`."""
+    H = np.array(cell, dtype=np.float64).reshape(3, 3)
+    if not np.all(np.isfinite(H)):
+        raise FoamInputError(f"cell has non-finite entries: {H.tolist()}")
+    if dim == 2:
+        # The z parts of a 2D cell do not matter; tiny ones (ASE's strain
+        # derivatives) are projected out, real ones are refused.
+        scale = float(np.abs(H[:2, :2]).max())
+        if np.any(np.abs(H[:2, 2]) > 1e-3 * scale) or np.any(np.abs(H[2, :2]) > 1e-3 * scale):
+            raise FoamInputError(
+                "a 2D foam needs its first two cell vectors in the xy plane and the "
+                f"third along z; got cell={H.tolist()}"
+            )
+        H[:2, 2] = 0.0
+        H[2, :2] = 0.0
+        if H[2, 2] <= 0.0:
+            raise FoamInputError(
+                "a 2D foam still needs a nominal third cell vector (0, 0, Lz) with "
+                f"Lz > 0 (ase_foam uses Lz = 1); got {H[2].tolist()}"
+            )
+    det = float(np.linalg.det(H))
+    if not det > 0.0:
+        raise FoamInputError(
+            f"cell has volume {det:g}: a foam box needs three independent, right-handed cell vectors of positive volume"
+        )
+    Hinv = np.linalg.inv(H)
+    # Perpendicular height along k is 1/|column k of Hinv|.
+    heights = 1.0 / np.linalg.norm(Hinv, axis=0)
+    if dim == 2:
+        heights = heights.copy()
+        heights[2] = np.inf
+        measure = float(abs(np.cross(H[0], H[1])[2]))
+    else:
+        measure = det
+    offdiag = H - np.diag(np.diag(H))
+    ortho = bool(np.all(offdiag == 0.0))
+    if not ortho:
+        # Fractional rounding finds the nearest image only for mildly skewed
+        # cells; beyond ~30 degrees of shear it silently misses contacts.
+        cos = []
+        for i, j in ((0, 1), (0, 2), (1, 2))[: 1 if dim == 2 else 3]:
+            cos.append(abs(H[i] @ H[j]) / (np.linalg.norm(H[i]) * np.linalg.norm(H[j])))
+        if max(cos) > 0.5:
+            raise FoamInputError(
+                f"cell is too skewed (|cos angle| = {max(cos):.3f} > 0.5) for the "
+                "minimum-image convention; reduce it first with "
+                "ase.geometry.minkowski_reduce or use an orthorhombic box"
+            )
+    return Box(H=H, Hinv=Hinv, dim=dim, ortho=ortho, heights=heights, measure=measure)
+
+
+def box_of(atoms: Atoms, orthorhombic: bool = False) -> Box:
+    """The :class:`Box` of ``atoms``; ``orthorhombic=True`` refuses tilted cells."""
+    box = make_box(atoms.cell.array, dimension_of(atoms))
+    if orthorhombic and not box.ortho:
+        raise FoamInputError(
+            f"this operation needs an orthorhombic cell (a diagonal cell matrix); got {box.H.tolist()}"
+        )
+    return box
+
+
+def sphere_volume(radii: np.ndarray | float, dim: int) -> np.ndarray | float:
+    """Bubble volume: 4/3 pi a^3 in 3D, pi a^2 (area) in 2D."""
+    a = np.asarray(radii, dtype=np.float64)
+    return (4.0 / 3.0) * np.pi * a**3 if dim == 3 else np.pi * a**2
+
+
+def radius_from_volume(volumes: np.ndarray | float, dim: int) -> np.ndarray | float:
+    """Inverse of :func:`sphere_volume` (negative volumes give radius 0)."""
+    v = np.maximum(np.asarray(volumes, dtype=np.float64), 0.0)
+    return np.cbrt(v * (3.0 / (4.0 * np.pi))) if dim == 3 else np.sqrt(v / np.pi)
+
+
+def packing_fraction(atoms: Atoms) -> float:
+    """phi = sum of bubble volumes (areas in 2D) / box volume (area)."""
+    box = box_of(atoms)
+    return float(np.sum(sphere_volume(get_radii(atoms), box.dim)) / box.measure)
+
+
+def get_radii(atoms: Atoms) -> np.ndarray:
+    """Validated radii of ``atoms`` (float64 view of ``atoms.arrays['radii']``)."""
+    if RADII not in atoms.arrays:
+        raise FoamInputError(
+            "atoms has no bubble radii: set atoms.arrays['radii'] (shape (N,), all > 0), "
+            "e.g. atoms.set_array('radii', a) or build with ase_foam.random_foam"
+        )
+    a = atoms.arrays[RADII]
+    if a.shape != (len(atoms),):
+        raise FoamInputError(
+            f"atoms.arrays['radii'] has shape {a.shape}; it must be ({len(atoms)},), one radius per bubble"
+        )
+    if not np.issubdtype(a.dtype, np.floating) and not np.issubdtype(a.dtype, np.integer):
+        raise FoamInputError(f"radii must be real numbers, got dtype {a.dtype}")
+    check_radii(a)
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def check_radii(a: np.ndarray) -> None:
+    """Raise :class:`FoamInputError` naming the first bad radius."""
+    if a.size == 0:
+        return
+    bad = ~np.isfinite(a)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise FoamInputError(f"radius of bubble {i} is {a[i]}: radii must be finite and > 0")
+    bad = a <= 0
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise FoamInputError(f"radius of bubble {i} is {a[i]:g}: radii must be > 0")
+
+
+def check_positions(pos: np.ndarray, dim: int, radii: np.ndarray | None = None) -> None:
+    """Raise :class:`FoamInputError` for non-finite positions or 2D foams off-plane.
+
+    A 2D foam ignores z; offsets in z up to 1e-3 of the mean radius (round-off,
+    ASE's finite-difference displacements) are tolerated, larger ones mean the
+    atoms are not a 2D foam and are refused.
+    """
+    bad = ~np.isfinite(pos).all(axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise FoamInputError(f"position of bubble {i} is {pos[i].tolist()}: must be finite")
+    if dim == 2 and len(pos):
+        spread = float(np.ptp(pos[:, 2]))
+        tol = 1e-3 * (float(np.mean(radii)) if radii is not None and len(radii) else 1.0)
+        if spread > tol:
+            i = int(np.argmax(np.abs(pos[:, 2] - pos[0, 2])))
+            raise FoamInputError(
+                f"2D foam (pbc=(T, T, F)) has bubbles off the plane: z[0] = {pos[0, 2]:g}, "
+                f"z[{i}] = {pos[i, 2]:g} (spread {spread:.3g} > {tol:.3g}); put all bubbles "
+                "at the same z, or use pbc=True for a 3D foam"
+            )
+
+
+def check_minimum_image(radii: np.ndarray, box: Box) -> None:
+    """Refuse foams where some pair has a_i + a_j >= min(box height)/2.
+
+    Beyond that a pair of bubbles can overlap through two periodic images, which
+    the minimum-image convention cannot represent (the paper ends its runs
+    there).
+    """
+    if len(radii) < 2:
+        if len(radii) == 1 and 2 * radii[0] >= box.min_height / 2:
+            raise MinimumImageError(
+                f"a single bubble of radius {radii[0]:g} overlaps its own periodic image "
+                f"(box height {box.min_height:g})"
+            )
+        return
+    top2 = np.partition(radii, len(radii) - 2)[-2:]
+    pair = float(top2.sum())
+    limit = box.min_height / 2
+    if pair >= limit:
+        n = len(radii)
+        need = int(np.ceil(n * (pair / limit) ** box.dim * 1.05))
+        i, j = np.argsort(radii)[-2:]
+        raise MinimumImageError(
+            f"bubbles {j} and {i} have a_i + a_j = {pair:.4g} >= half the box height "
+            f"({limit:.4g}); they can touch through two periodic images, which the "
+            f"minimum-image convention cannot handle. Use a larger box: about N >= {need} "
+            "bubbles at this size distribution"
+        )

@@ -1,0 +1,376 @@
+"""Numba pair loops of the harmonic bubble model (Methods, eq. soft-sphere potential).
+
+For a pair with centre distance ``r < s = a_i + a_j``::
+
+    V(r)   = (eps / 2) (1 - r / s)^2
+    F_ij   = (eps / s) (1 - r / s) r_ij / r        (force on i from j, r_ij = r_i - r_j)
+    w_ij   = r_ij (x) F_ij                          (pair virial, symmetric)
+
+Every loop runs over the non-redundant list of :mod:`ase_foam.neighbors`; the
+list may hold pairs that are not in contact (the Verlet buffer), which each
+loop skips. All loops are serial: results are bit-reproducible and the order of
+summation never depends on a thread count.
+
+Coincident centres (``r = 0`` inside contact) have no force direction. The
+loops skip such a pair and record it in ``status = [i, j]`` so the Python
+caller can raise a clear error instead of writing NaN.
+
+Voigt order everywhere is ASE's: xx, yy, zz, yz, xz, xy.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .neighbors import min_image
+
+
+@njit(cache=True)
+def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status):
+    """Total energy; ``forces`` (N, 3) is overwritten with the total force on each bubble."""
+    n = pos.shape[0]
+    forces[:, :] = 0.0
+    energy = 0.0
+    for i in range(n):
+        xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
+        ai = radii[i]
+        fxi = 0.0
+        fyi = 0.0
+        fzi = 0.0
+        for p in range(offsets[i], offsets[i + 1]):
+            j = partners[p]
+            dx, dy, dz = min_image(xi - pos[j, 0], yi - pos[j, 1], zi - pos[j, 2], H, Hinv, ortho)
+            s = ai + radii[j]
+            r2 = dx * dx + dy * dy + dz * dz
+            if r2 < s * s:
+                if r2 == 0.0:
+                    status[0] = i
+                    status[1] = j
+                    continue
+                r = math.sqrt(r2)
+                ov = 1.0 - r / s
+                energy += 0.5 * eps * ov * ov
+                g = eps * ov / (s * r)
+                fx = g * dx
+                fy = g * dy
+                fz = g * dz
+                fxi += fx
+                fyi += fy
+                fzi += fz
+                forces[j, 0] -= fx
+                forces[j, 1] -= fy
+                forces[j, 2] -= fz
+        forces[i, 0] += fxi
+        forces[i, 1] += fyi
+        forces[i, 2] += fzi
+    return energy
+
+
+@njit(cache=True, inline="always")
+def _add_half_virial(w, b, wxx, wyy, wzz, wyz, wxz, wxy):
+    w[b, 0] += 0.5 * wxx
+    w[b, 1] += 0.5 * wyy
+    w[b, 2] += 0.5 * wzz
+    w[b, 3] += 0.5 * wyz
+    w[b, 4] += 0.5 * wxz
+    w[b, 5] += 0.5 * wxy
+
+
+@njit(cache=True)
+def pair_properties(
+    pos,
+    radii,
+    H,
+    Hinv,
+    ortho,
+    offsets,
+    partners,
+    eps,
+    forces,
+    energies,
+    virial,
+    bubble_virials,
+    want_energies,
+    want_virial,
+    want_bubble_virials,
+    status,
+):
+    """Energy and forces plus, on request, per-bubble energies and virials.
+
+    ``virial`` (6,) receives sum over pairs of r_ij (x) F_ij; ``bubble_virials``
+    (N, 6) receives half of each pair's virial on each partner. Arrays whose
+    flag is False are left untouched (pass size-0 placeholders).
+    """
+    n = pos.shape[0]
+    forces[:, :] = 0.0
+    if want_energies:
+        energies[:] = 0.0
+    if want_virial:
+        virial[:] = 0.0
+    if want_bubble_virials:
+        bubble_virials[:, :] = 0.0
+    energy = 0.0
+    for i in range(n):
+        xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
+        ai = radii[i]
+        for p in range(offsets[i], offsets[i + 1]):
+            j = partners[p]
+            dx, dy, dz = min_image(xi - pos[j, 0], yi - pos[j, 1], zi - pos[j, 2], H, Hinv, ortho)
+            s = ai + radii[j]
+            r2 = dx * dx + dy * dy + dz * dz
+            if r2 < s * s:
+                if r2 == 0.0:
+                    status[0] = i
+                    status[1] = j
+                    continue
+                r = math.sqrt(r2)
+                ov = 1.0 - r / s
+                e = 0.5 * eps * ov * ov
+                energy += e
+                g = eps * ov / (s * r)
+                fx = g * dx
+                fy = g * dy
+                fz = g * dz
+                forces[i, 0] += fx
+                forces[i, 1] += fy
+                forces[i, 2] += fz
+                forces[j, 0] -= fx
+                forces[j, 1] -= fy
+                forces[j, 2] -= fz
+                if want_energies:
+                    energies[i] += 0.5 * e
+                    energies[j] += 0.5 * e
+                if want_virial or want_bubble_virials:
+                    wxx = dx * fx
+                    wyy = dy * fy
+                    wzz = dz * fz
+                    wyz = dy * fz
+                    wxz = dx * fz
+                    wxy = dx * fy
+                    if want_virial:
+                        virial[0] += wxx
+                        virial[1] += wyy
+                        virial[2] += wzz
+                        virial[3] += wyz
+                        virial[4] += wxz
+                        virial[5] += wxy
+                    if want_bubble_virials:
+                        _add_half_virial(bubble_virials, i, wxx, wyy, wzz, wyz, wxz, wxy)
+                        _add_half_virial(bubble_virials, j, wxx, wyy, wzz, wyz, wxz, wxy)
+    return energy
+
+
+@njit(cache=True, inline="always")
+def overlap_area(r2, ai, aj, dim):
+    """Contact area A_ij of two overlapping bubbles (chord length in 2D).
+
+    3D: area pi h^2 of the circle in which the spheres intersect; 2D: chord 2h.
+    Once the lens reaches the equator of the smaller bubble (r^2 <= a_big^2 -
+    a_small^2, which includes one bubble inside the other) the area saturates
+    at the smaller bubble's full cross-section, pi a_small^2 (2 a_small in 2D).
+    This keeps A_ij continuous and monotone in r; see docs/model.md.
+    """
+    big = ai if ai >= aj else aj
+    small = aj if ai >= aj else ai
+    if r2 <= big * big - small * small:
+        if dim == 3:
+            return math.pi * small * small
+        return 2.0 * small
+    q = r2 + ai * ai - aj * aj
+    h2 = ai * ai - q * q / (4.0 * r2)
+    if h2 < 0.0:
+        h2 = 0.0
+    if dim == 3:
+        return math.pi * h2
+    return 2.0 * math.sqrt(h2)
+
+
+@njit(cache=True)
+def forces_flux(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, status):
+    """Energy, forces and the nearest-neighbour ripening flux in one pass.
+
+    ``flux[i]`` receives sum_j (1/a_i - 1/a_j) A_ij over contacts, the bracketed
+    pair term of the paper's eq. (mass-flux); the caller multiplies by -alpha
+    and adds the mean-field term. Antisymmetric by construction, so it sums to
+    zero to round-off.
+    """
+    n = pos.shape[0]
+    forces[:, :] = 0.0
+    flux[:] = 0.0
+    energy = 0.0
+    for i in range(n):
+        xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
+        ai = radii[i]
+        inv_ai = 1.0 / ai
+        fxi = 0.0
+        fyi = 0.0
+        fzi = 0.0
+        qi = 0.0
+        for p in range(offsets[i], offsets[i + 1]):
+            j = partners[p]
+            dx, dy, dz = min_image(xi - pos[j, 0], yi - pos[j, 1], zi - pos[j, 2], H, Hinv, ortho)
+            aj = radii[j]
+            s = ai + aj
+            r2 = dx * dx + dy * dy + dz * dz
+            if r2 < s * s:
+                q = (inv_ai - 1.0 / aj) * overlap_area(r2, ai, aj, dim)
+                qi += q
+                flux[j] -= q
+                if r2 == 0.0:
+                    status[0] = i
+                    status[1] = j
+                    continue
+                r = math.sqrt(r2)
+                ov = 1.0 - r / s
+                energy += 0.5 * eps * ov * ov
+                g = eps * ov / (s * r)
+                fx = g * dx
+                fy = g * dy
+                fz = g * dz
+                fxi += fx
+                fyi += fy
+                fzi += fz
+                forces[j, 0] -= fx
+                forces[j, 1] -= fy
+                forces[j, 2] -= fz
+        forces[i, 0] += fxi
+        forces[i, 1] += fyi
+        forces[i, 2] += fzi
+        flux[i] += qi
+    return energy
+
+
+@njit(cache=True)
+def count_contacts(pos, radii, H, Hinv, ortho, offsets, partners, z):
+    """Coordination numbers z_i (pairs with r < a_i + a_j); returns the number of contacts."""
+    n = pos.shape[0]
+    z[:] = 0
+    m = 0
+    for i in range(n):
+        ai = radii[i]
+        for p in range(offsets[i], offsets[i + 1]):
+            j = partners[p]
+            dx, dy, dz = min_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2], H, Hinv, ortho)
+            s = ai + radii[j]
+            if dx * dx + dy * dy + dz * dz < s * s:
+                z[i] += 1
+                z[j] += 1
+                m += 1
+    return m
+
+
+@njit(cache=True)
+def contact_pairs(pos, radii, H, Hinv, ortho, offsets, partners, n_contacts, ci, cj, dist):
+    """Fill (ci, cj, dist) with the ``n_contacts`` contacting pairs (ci owns the pair)."""
+    n = pos.shape[0]
+    m = 0
+    for i in range(n):
+        ai = radii[i]
+        for p in range(offsets[i], offsets[i + 1]):
+            j = partners[p]
+            dx, dy, dz = min_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2], H, Hinv, ortho)
+            s = ai + radii[j]
+            r2 = dx * dx + dy * dy + dz * dz
+            if r2 < s * s and m < n_contacts:
+                ci[m] = i
+                cj[m] = j
+                dist[m] = math.sqrt(r2)
+                m += 1
+    return m
+
+
+@njit(cache=True, inline="always")
+def _pair_stiffness(dx, dy, dz, r, s, eps, K):
+    """3x3 block d^2 V / dr_i dr_i of one contact: V'' n n^T + (V'/r)(I - n n^T)."""
+    ov = 1.0 - r / s
+    d1 = -eps * ov / s  # V'(r)
+    d2 = eps / (s * s)  # V''(r)
+    n0 = dx / r
+    n1 = dy / r
+    n2 = dz / r
+    t = d1 / r
+    nn = (n0, n1, n2)
+    for a in range(3):
+        for b in range(3):
+            K[a, b] = (d2 - t) * nn[a] * nn[b]
+        K[a, a] += t
+
+
+@njit(cache=True)
+def hessian_coo(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, status):
+    """COO triplets of the (dim N) x (dim N) Hessian of the total energy at fixed radii."""
+    n = pos.shape[0]
+    # count contacts first so the triplet arrays are allocated once
+    nc = 0
+    for i in range(n):
+        for p in range(offsets[i], offsets[i + 1]):
+            j = partners[p]
+            dx, dy, dz = min_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2], H, Hinv, ortho)
+            s = radii[i] + radii[j]
+            if dx * dx + dy * dy + dz * dz < s * s:
+                nc += 1
+    nb = dim * dim
+    size = (4 * nc + n) * nb
+    rows = np.empty(size, dtype=np.int64)
+    cols = np.empty(size, dtype=np.int64)
+    vals = np.zeros(size)
+    K = np.empty((3, 3))
+    diag = np.zeros((n, 3, 3))
+    m = 0
+    for i in range(n):
+        for p in range(offsets[i], offsets[i + 1]):
+            j = partners[p]
+            dx, dy, dz = min_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2], H, Hinv, ortho)
+            s = radii[i] + radii[j]
+            r2 = dx * dx + dy * dy + dz * dz
+            if r2 < s * s:
+                if r2 == 0.0:
+                    status[0] = i
+                    status[1] = j
+                    continue
+                _pair_stiffness(dx, dy, dz, math.sqrt(r2), s, eps, K)
+                for a in range(dim):
+                    for b in range(dim):
+                        diag[i, a, b] += K[a, b]
+                        diag[j, a, b] += K[a, b]
+                        rows[m] = dim * i + a
+                        cols[m] = dim * j + b
+                        vals[m] = -K[a, b]
+                        m += 1
+                        rows[m] = dim * j + a
+                        cols[m] = dim * i + b
+                        vals[m] = -K[a, b]
+                        m += 1
+    for i in range(n):
+        for a in range(dim):
+            for b in range(dim):
+                rows[m] = dim * i + a
+                cols[m] = dim * i + b
+                vals[m] = diag[i, a, b]
+                m += 1
+    return rows[:m], cols[:m], vals[:m]
+
+
+@njit(cache=True)
+def hessian_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, out):
+    """out = H v for v of shape (N, 3) (z ignored in 2D), without forming H."""
+    n = pos.shape[0]
+    out[:, :] = 0.0
+    K = np.empty((3, 3))
+    for i in range(n):
+        for p in range(offsets[i], offsets[i + 1]):
+            j = partners[p]
+            dx, dy, dz = min_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2], H, Hinv, ortho)
+            s = radii[i] + radii[j]
+            r2 = dx * dx + dy * dy + dz * dz
+            if r2 < s * s and r2 > 0.0:
+                _pair_stiffness(dx, dy, dz, math.sqrt(r2), s, eps, K)
+                for a in range(dim):
+                    acc = 0.0
+                    for b in range(dim):
+                        acc += K[a, b] * (v[i, b] - v[j, b])
+                    out[i, a] += acc
+                    out[j, a] -= acc

@@ -1,0 +1,239 @@
+"""Polydisperse cell list and Verlet buffer (the paper's SI, Algorithm 1).
+
+The list is *non-redundant*: bubble ``i`` stores only partners ``j`` that are
+smaller (``a_j < a_i``, ties broken by index ``j < i``), so each pair appears
+once. Because the larger bubble owns the pair, ``i`` only has to search
+``ceil((2 a_i + r_buffer) / l_c)`` cells out: a small bubble searches a few
+cells, a large one more, which is what makes a single cell size ``l_c``
+(about the mean radius) efficient for a broad radius distribution. Within a
+cell the bubbles are sorted by radius, so the scan of a cell stops at the first
+bubble that is not smaller than ``i``.
+
+Verlet buffer: the list keeps every pair with ``r < a_i + a_j + r_buffer``.
+A pair absent from the list can come into contact only after
+``(|dr_i| + da_i) + (|dr_j| + da_j) > r_buffer``, where ``dr`` is the
+displacement and ``da`` the *signed* radius growth since the last build. The
+cheap sufficient test sums the two largest per-bubble values. With it the
+buffered results are identical to a fresh build (to summation-order round-off).
+
+Storage is CSR: partners of ``i`` are ``partners[offsets[i]:offsets[i+1]]``.
+Memory is linear in N; the partner array grows by doubling inside the build,
+so it can never overflow.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .geometry import Box
+
+
+@njit(cache=True, inline="always")
+def min_image(dx, dy, dz, H, Hinv, ortho):
+    """Nearest periodic image of a difference vector (positions never wrapped)."""
+    if ortho:
+        dx -= H[0, 0] * np.rint(dx * Hinv[0, 0])
+        dy -= H[1, 1] * np.rint(dy * Hinv[1, 1])
+        dz -= H[2, 2] * np.rint(dz * Hinv[2, 2])
+        return dx, dy, dz
+    s0 = dx * Hinv[0, 0] + dy * Hinv[1, 0] + dz * Hinv[2, 0]
+    s1 = dx * Hinv[0, 1] + dy * Hinv[1, 1] + dz * Hinv[2, 1]
+    s2 = dx * Hinv[0, 2] + dy * Hinv[1, 2] + dz * Hinv[2, 2]
+    s0 -= np.rint(s0)
+    s1 -= np.rint(s1)
+    s2 -= np.rint(s2)
+    return (
+        s0 * H[0, 0] + s1 * H[1, 0] + s2 * H[2, 0],
+        s0 * H[0, 1] + s1 * H[1, 1] + s2 * H[2, 1],
+        s0 * H[0, 2] + s1 * H[1, 2] + s2 * H[2, 2],
+    )
+
+
+@njit(cache=True)
+def build_half_list(pos, radii, H, Hinv, ortho, dim, r_buffer, cell_size, partners):
+    """Build the non-redundant buffered list; returns (offsets, partners, n_pairs).
+
+    ``partners`` is a work buffer, reused when large enough and replaced by a
+    larger one (doubling) otherwise.
+    """
+    n = pos.shape[0]
+    heights = np.empty(3)
+    ncell = np.ones(3, dtype=np.int64)
+    for k in range(3):
+        heights[k] = 1.0 / math.sqrt(Hinv[0, k] ** 2 + Hinv[1, k] ** 2 + Hinv[2, k] ** 2)
+    for k in range(dim):
+        ncell[k] = max(1, int(heights[k] / cell_size))
+    nx, ny, nz = ncell[0], ncell[1], ncell[2]
+    ntot = nx * ny * nz
+
+    cidx = np.empty((n, 3), dtype=np.int64)
+    cell_of = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        for k in range(3):
+            if k < dim:
+                s = pos[i, 0] * Hinv[0, k] + pos[i, 1] * Hinv[1, k] + pos[i, 2] * Hinv[2, k]
+                s -= math.floor(s)
+                c = int(s * ncell[k])
+                if c >= ncell[k]:
+                    c = ncell[k] - 1
+                elif c < 0:
+                    c = 0
+                cidx[i, k] = c
+            else:
+                cidx[i, k] = 0
+        cell_of[i] = (cidx[i, 0] * ny + cidx[i, 1]) * nz + cidx[i, 2]
+
+    # Counting sort by cell, then by radius within each cell (stable for ties).
+    cell_start = np.zeros(ntot + 1, dtype=np.int64)
+    for i in range(n):
+        cell_start[cell_of[i] + 1] += 1
+    for c in range(ntot):
+        cell_start[c + 1] += cell_start[c]
+    fill = cell_start[:-1].copy()
+    members = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        c = cell_of[i]
+        members[fill[c]] = i
+        fill[c] += 1
+    for c in range(ntot):
+        lo, hi = cell_start[c], cell_start[c + 1]
+        for p in range(lo + 1, hi):  # insertion sort: cells hold a few bubbles
+            m = members[p]
+            am = radii[m]
+            q = p - 1
+            while q >= lo and (radii[members[q]] > am or (radii[members[q]] == am and members[q] > m)):
+                members[q + 1] = members[q]
+                q -= 1
+            members[q + 1] = m
+
+    offsets = np.empty(n + 1, dtype=np.int64)
+    cap = partners.shape[0]
+    m_pairs = 0
+    lo_k = np.empty(3, dtype=np.int64)
+    cnt_k = np.empty(3, dtype=np.int64)
+    for i in range(n):
+        offsets[i] = m_pairs
+        ai = radii[i]
+        xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
+        reach = 2.0 * ai + r_buffer
+        for k in range(3):
+            ns = int(math.ceil(reach * ncell[k] / heights[k])) if k < dim else 0
+            if 2 * ns + 1 >= ncell[k]:
+                lo_k[k] = 0
+                cnt_k[k] = ncell[k]
+            else:
+                lo_k[k] = cidx[i, k] - ns
+                cnt_k[k] = 2 * ns + 1
+        for ox in range(cnt_k[0]):
+            cx = (lo_k[0] + ox) % nx
+            for oy in range(cnt_k[1]):
+                cy = (lo_k[1] + oy) % ny
+                for oz in range(cnt_k[2]):
+                    cz = (lo_k[2] + oz) % nz
+                    c = (cx * ny + cy) * nz + cz
+                    for p in range(cell_start[c], cell_start[c + 1]):
+                        j = members[p]
+                        aj = radii[j]
+                        if aj > ai or (aj == ai and j >= i):
+                            break  # sorted by (radius, index): nothing smaller follows
+                        dx, dy, dz = min_image(xi - pos[j, 0], yi - pos[j, 1], zi - pos[j, 2], H, Hinv, ortho)
+                        cut = ai + aj + r_buffer
+                        if dx * dx + dy * dy + dz * dz < cut * cut:
+                            if m_pairs == cap:
+                                cap = max(2 * cap, 16)
+                                grown = np.empty(cap, dtype=partners.dtype)
+                                grown[:m_pairs] = partners[:m_pairs]
+                                partners = grown
+                            partners[m_pairs] = j
+                            m_pairs += 1
+    offsets[n] = m_pairs
+    return offsets, partners, m_pairs
+
+
+@njit(cache=True)
+def max_pair_excursion(pos, radii, ref_pos, ref_radii):
+    """Sum of the two largest ``|r_i - r_i^ref| + (a_i - a_i^ref)``.
+
+    The list built at ``ref`` stays exact while this is below ``r_buffer``.
+    """
+    top1 = -np.inf
+    top2 = -np.inf
+    for i in range(pos.shape[0]):
+        dx = pos[i, 0] - ref_pos[i, 0]
+        dy = pos[i, 1] - ref_pos[i, 1]
+        dz = pos[i, 2] - ref_pos[i, 2]
+        v = math.sqrt(dx * dx + dy * dy + dz * dz) + (radii[i] - ref_radii[i])
+        if v != v:
+            return np.inf  # NaN state: force a rebuild; callers check finiteness
+        if v > top1:
+            top2 = top1
+            top1 = v
+        elif v > top2:
+            top2 = v
+    return top1 + top2
+
+
+class VerletList:
+    """Buffered polydisperse half neighbour list, rebuilt only when needed.
+
+    Parameters
+    ----------
+    skin : float
+        Verlet buffer ``r_buffer`` as a fraction of the mean radius at each
+        build (dimensionless, default 0.3). Larger skins mean fewer rebuilds but
+        more list entries per force call.
+    cell_size : float or None
+        Cell side ``l_c`` in length units; None uses the mean radius, as the
+        paper does.
+    """
+
+    def __init__(self, skin: float = 0.3, cell_size: float | None = None):
+        if not (skin > 0 and math.isfinite(skin)):
+            raise ValueError(f"skin={skin!r}: the Verlet buffer fraction must be finite and > 0")
+        if cell_size is not None and not (cell_size > 0 and math.isfinite(cell_size)):
+            raise ValueError(f"cell_size={cell_size!r}: must be None or a finite length > 0")
+        self.skin = float(skin)
+        self.cell_size = cell_size
+        self.r_buffer = 0.0
+        self.offsets = np.zeros(1, dtype=np.int64)
+        self.partners = np.empty(0, dtype=np.int32)
+        self.n_pairs = 0
+        self.n_builds = 0
+        self.ref_positions: np.ndarray | None = None
+        self.ref_radii: np.ndarray | None = None
+        self.ref_H: np.ndarray | None = None
+
+    def build(self, positions: np.ndarray, radii: np.ndarray, box: Box) -> None:
+        mean_a = float(np.mean(radii)) if len(radii) else 1.0
+        self.r_buffer = self.skin * mean_a
+        l_c = self.cell_size if self.cell_size is not None else mean_a
+        self.offsets, self.partners, self.n_pairs = build_half_list(
+            positions, radii, box.H, box.Hinv, box.ortho, box.dim, self.r_buffer, l_c, self.partners
+        )
+        self.ref_positions = positions.copy()
+        self.ref_radii = radii.copy()
+        self.ref_H = box.H.copy()
+        self.n_builds += 1
+
+    def needs_rebuild(self, positions: np.ndarray, radii: np.ndarray, box: Box) -> bool:
+        if self.ref_positions is None or self.ref_positions.shape != positions.shape:
+            return True
+        if not np.array_equal(self.ref_H, box.H):
+            return True
+        return max_pair_excursion(positions, radii, self.ref_positions, self.ref_radii) > self.r_buffer
+
+    def update(self, positions: np.ndarray, radii: np.ndarray, box: Box) -> bool:
+        """Make the list valid for this state; True if it was rebuilt."""
+        if self.needs_rebuild(positions, radii, box):
+            self.build(positions, radii, box)
+            return True
+        return False
+
+    def pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """All listed pairs (i, j), buffer pairs included."""
+        n = len(self.offsets) - 1
+        i = np.repeat(np.arange(n), np.diff(self.offsets))
+        return i, self.partners[: self.n_pairs].astype(np.int64)

@@ -1,0 +1,311 @@
+"""BubbleCalculator against brute force, finite differences and invariants."""
+
+import numpy as np
+import pytest
+from ase.calculators.fd import calculate_numerical_forces, calculate_numerical_stress
+from conftest import dense_foam, rel_err
+from reference import brute_contacts, brute_force
+
+from ase_foam import BubbleCalculator, foam_from_positions, random_foam
+from ase_foam.geometry import FoamInputError, MinimumImageError
+
+CASES = [(3, 0.0, 250), (2, 0.0, 80), (3, 0.08, 250), (2, 0.1, 80)]
+
+
+@pytest.mark.parametrize("dim,tilt,n", CASES)
+def test_all_properties_match_brute_force(dim, tilt, n):
+    atoms = dense_foam(n, dim, seed=3, tilt=tilt)
+    atoms.calc = BubbleCalculator(epsilon=1.7)
+    ref = brute_force(atoms.positions, atoms.arrays["radii"], atoms.cell.array, dim, eps=1.7)
+    assert ref["energy"] > 0
+    assert abs(atoms.get_potential_energy() - ref["energy"]) <= 1e-12 * ref["energy"]
+    assert rel_err(atoms.get_forces(), ref["forces"]) < 1e-12
+    assert rel_err(atoms.get_potential_energies(), ref["energies"]) < 1e-12
+    assert rel_err(atoms.get_stress(), ref["stress"]) < 1e-12
+    assert rel_err(atoms.get_stresses(), ref["stresses"]) < 1e-12
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_paper_bubble_stress_is_volume_times_stresses(dim, foam3d, foam2d):
+    atoms = foam3d if dim == 3 else foam2d
+    atoms.calc = BubbleCalculator()
+    ref = brute_force(atoms.positions, atoms.arrays["radii"], atoms.cell.array, dim)
+    volume = atoms.get_volume() if dim == 3 else atoms.cell.area(2)
+    sigma = atoms.get_stresses() * volume  # the paper's sigma_i, Voigt
+    full = np.stack([sigma[:, [0, 5, 4]], sigma[:, [5, 1, 3]], sigma[:, [4, 3, 2]]], axis=1)
+    assert rel_err(full, ref["sigma"]) < 1e-12
+    # repulsive contacts: the paper's sigma_i is compressive (negative trace)
+    assert np.all(np.trace(full, axis1=1, axis2=2) <= 0)
+
+
+@pytest.mark.parametrize("dim,tilt", [(3, 0.0), (2, 0.0), (3, 0.05)])
+def test_forces_and_stress_match_ase_finite_differences(dim, tilt):
+    atoms = dense_foam(250 if dim == 3 else 60, dim, phi=0.85, seed=4, tilt=tilt)
+    atoms.calc = BubbleCalculator()
+    f_num = calculate_numerical_forces(atoms, eps=1e-6)
+    assert rel_err(atoms.get_forces(), f_num) < 1e-6
+    # ASE divides by the 3D cell volume; with the nominal Lz = 1 of a 2D foam
+    # that equals the area normalisation used by the calculator.
+    s_num = calculate_numerical_stress(atoms, eps=1e-6, voigt=False)
+    assert np.allclose(s_num, s_num.T, atol=1e-9)
+    s = atoms.get_stress(voigt=False)
+    assert rel_err(s, s_num) < 1e-6
+    if dim == 2:
+        assert np.allclose(s[2], 0) and np.allclose(s[:, 2], 0)
+
+
+def test_2d_stress_is_per_area_whatever_the_nominal_height():
+    atoms = dense_foam(60, 2, seed=5)
+    atoms.calc = BubbleCalculator()
+    s1 = atoms.get_stress()
+    tall = atoms.copy()
+    cell = tall.cell.array.copy()
+    cell[2, 2] = 7.0
+    tall.set_cell(cell)
+    tall.calc = BubbleCalculator()
+    assert rel_err(tall.get_stress(), s1) < 1e-14
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_invariants(dim, foam3d, foam2d):
+    atoms = foam3d if dim == 3 else foam2d
+    atoms.calc = BubbleCalculator()
+    e = atoms.get_potential_energy()
+    f = atoms.get_forces()
+    scale = np.abs(f).max()
+    assert np.abs(f.sum(axis=0)).max() < 1e-12 * scale * len(atoms)
+    assert abs(atoms.get_potential_energies().sum() - e) < 1e-12 * e
+    assert rel_err(atoms.get_stresses().sum(axis=0), atoms.get_stress()) < 1e-12
+    if dim == 2:
+        assert np.all(f[:, 2] == 0)
+    shifted = atoms.copy()
+    shift = np.array([0.37, -1.91, 2.3 if dim == 3 else 0.0])
+    shifted.positions += shift
+    shifted.calc = BubbleCalculator()
+    assert abs(shifted.get_potential_energy() - e) < 1e-12 * e
+    assert rel_err(shifted.get_forces(), f) < 1e-10
+    # a relabelling of the bubbles permutes forces and nothing else
+    perm = np.random.default_rng(0).permutation(len(atoms))
+    relabelled = atoms[perm]
+    relabelled.calc = BubbleCalculator()
+    assert abs(relabelled.get_potential_energy() - e) < 1e-12 * e
+    assert rel_err(relabelled.get_forces(), f[perm]) < 1e-12
+
+
+def test_unwrapped_positions_give_the_same_result(foam3d):
+    atoms = foam3d
+    atoms.calc = BubbleCalculator()
+    e = atoms.get_potential_energy()
+    f = atoms.get_forces()
+    far = atoms.copy()
+    L = np.diag(atoms.cell.array)
+    jumps = np.random.default_rng(1).integers(-3, 4, size=(len(atoms), 3))
+    far.positions += jumps * L
+    far.calc = BubbleCalculator()
+    assert abs(far.get_potential_energy() - e) < 1e-11 * e
+    assert rel_err(far.get_forces(), f) < 1e-9
+
+
+def test_verlet_buffer_reuse_and_rebuild_are_exact(foam3d):
+    atoms = foam3d
+    calc = BubbleCalculator(skin=0.4)
+    atoms.calc = calc
+    atoms.get_forces()
+    builds = calc.nl.n_builds
+    rng = np.random.default_rng(7)
+    r_buf = calc.nl.r_buffer
+    for amplitude, expect_rebuild in [(0.1 * r_buf, False), (2.0 * r_buf, True)]:
+        step = rng.normal(size=atoms.positions.shape)
+        step *= amplitude / np.linalg.norm(step, axis=1).max()
+        atoms.positions += step
+        atoms.arrays["radii"] *= 1.0 + 0.01 * amplitude * rng.random(len(atoms))
+        f = atoms.get_forces()
+        assert (calc.nl.n_builds > builds) == expect_rebuild
+        builds = calc.nl.n_builds
+        ref = brute_force(atoms.positions, atoms.arrays["radii"], atoms.cell.array, 3)
+        assert rel_err(f, ref["forces"]) < 1e-12
+        fresh = atoms.copy()
+        fresh.calc = BubbleCalculator(skin=0.05)
+        assert rel_err(fresh.get_forces(), f) < 1e-12
+
+
+def test_changing_only_radii_triggers_recomputation(foam3d):
+    atoms = foam3d
+    atoms.calc = BubbleCalculator()
+    e0 = atoms.get_potential_energy()
+    calls = atoms.calc.n_kernel_calls
+    assert atoms.get_potential_energy() == e0 and atoms.calc.n_kernel_calls == calls
+    atoms.arrays["radii"] = atoms.arrays["radii"] * 1.01
+    e1 = atoms.get_potential_energy()
+    assert e1 > e0
+    ref = brute_force(atoms.positions, atoms.arrays["radii"], atoms.cell.array, 3)
+    assert abs(e1 - ref["energy"]) < 1e-12 * e1
+
+
+def test_only_requested_properties_are_computed(foam3d):
+    atoms = foam3d
+    calc = BubbleCalculator()
+    atoms.calc = calc
+    atoms.get_potential_energy()
+    atoms.get_forces()  # same pass as the energy: no second kernel call
+    assert calc.n_kernel_calls == 1
+    assert "stresses" not in calc.results and "stress" not in calc.results and "energies" not in calc.results
+    atoms.get_stress()
+    assert "stress" in calc.results and "stresses" not in calc.results
+
+
+def test_epsilon_scales_energy_and_forces(foam2d):
+    a1 = foam2d.copy()
+    a1.calc = BubbleCalculator(epsilon=1.0)
+    a3 = foam2d.copy()
+    a3.calc = BubbleCalculator(epsilon=3.0)
+    assert abs(a3.get_potential_energy() - 3 * a1.get_potential_energy()) < 1e-12 * a3.get_potential_energy()
+    assert rel_err(a3.get_forces(), 3 * a1.get_forces()) < 1e-14
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_contacts_and_coordination_match_brute_force(dim, foam3d, foam2d):
+    atoms = foam3d if dim == 3 else foam2d
+    calc = BubbleCalculator()
+    pairs, dist = calc.get_contacts(atoms)
+    got = {tuple(sorted(p)) for p in pairs.tolist()}
+    assert len(got) == len(pairs)  # each pair once
+    assert got == brute_contacts(atoms.positions, atoms.arrays["radii"], atoms.cell.array, dim)
+    z = calc.get_coordination(atoms)
+    assert z.sum() == 2 * len(pairs)
+    assert np.array_equal(calc.get_rattlers(atoms), z < dim + 1)
+    assert np.all(dist < atoms.arrays["radii"][pairs].sum(axis=1))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_hessian_against_finite_differences_of_forces(dim):
+    atoms = dense_foam(250 if dim == 3 else 60, dim, phi=0.85, seed=9)
+    calc = BubbleCalculator()
+    atoms.calc = calc
+    H = calc.get_hessian(atoms).toarray()
+    n = len(atoms)
+    assert H.shape == (dim * n, dim * n)
+    assert np.allclose(H, H.T, atol=1e-13)
+    h = 1e-6
+    rng = np.random.default_rng(0)
+    for dof in rng.choice(dim * n, size=12, replace=False):
+        i, k = divmod(int(dof), dim)
+        plus = atoms.copy()
+        plus.positions[i, k] += h
+        plus.calc = BubbleCalculator()
+        minus = atoms.copy()
+        minus.positions[i, k] -= h
+        minus.calc = BubbleCalculator()
+        col = -(plus.get_forces() - minus.get_forces())[:, :dim].ravel() / (2 * h)
+        assert np.abs(H[:, dof] - col).max() < 1e-6 * max(np.abs(H).max(), 1)
+    v = rng.normal(size=dim * n)
+    assert rel_err(calc.hessian_vector_product(v, atoms), H @ v) < 1e-12
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_lambda_max_matches_dense_eigensolver(dim):
+    atoms = dense_foam(250 if dim == 3 else 60, dim, phi=0.8, seed=11)
+    calc = BubbleCalculator()
+    lam = calc.get_lambda_max(atoms)
+    dense = np.linalg.eigvalsh(calc.get_hessian(atoms).toarray()).max()
+    assert abs(lam - dense) < 1e-7 * dense
+
+
+def test_foam_without_contacts():
+    grid = np.stack(np.meshgrid(*[np.arange(4)] * 3, indexing="ij"), -1).reshape(-1, 3) * 2.0
+    atoms = foam_from_positions(grid, np.full(64, 0.9), cell=[8.0, 8.0, 8.0])
+    atoms.calc = BubbleCalculator()
+    assert atoms.get_potential_energy() == 0.0
+    assert np.all(atoms.get_forces() == 0.0)
+    assert atoms.calc.get_lambda_max() == 0.0
+
+
+def test_one_bubble_and_empty_foam():
+    one = random_foam(1, phi=0.01, dim=3, seed=0)
+    one.calc = BubbleCalculator()
+    assert one.get_potential_energy() == 0.0
+    assert np.all(one.get_stress() == 0.0)
+    empty = one[[]]
+    empty.calc = BubbleCalculator()
+    assert empty.get_potential_energy() == 0.0
+    assert empty.get_forces().shape == (0, 3)
+
+
+# ----------------------------------------------------------------- bad input
+def _foam():
+    return dense_foam(250, 3, seed=0)
+
+
+@pytest.mark.parametrize(
+    "mutate,match",
+    [
+        (lambda a: a.arrays.pop("radii"), "no bubble radii"),
+        (lambda a: a.arrays["radii"].__setitem__(3, -0.2), "bubble 3 is -0.2"),
+        (lambda a: a.arrays["radii"].__setitem__(5, 0.0), "bubble 5 is 0"),
+        (lambda a: a.arrays["radii"].__setitem__(7, np.nan), "bubble 7 is nan"),
+        (lambda a: a.arrays["radii"].__setitem__(8, np.inf), "bubble 8 is inf"),
+        (lambda a: a.positions.__setitem__((4, 1), np.nan), "position of bubble 4"),
+        (lambda a: a.positions.__setitem__((2, 0), np.inf), "position of bubble 2"),
+        (lambda a: a.set_pbc((True, False, True)), "pbc="),
+        (lambda a: a.set_pbc(False), "pbc="),
+        (lambda a: a.set_cell(np.diag([5.0, 5.0, 0.0])), "volume"),
+    ],
+)
+def test_bad_input_gets_a_clear_error(mutate, match):
+    atoms = _foam()
+    mutate(atoms)
+    atoms.calc = BubbleCalculator()
+    with pytest.raises(FoamInputError, match=match):
+        atoms.get_potential_energy()
+
+
+def test_wrong_length_radii_is_refused():
+    atoms = _foam()
+    atoms.arrays["radii"] = atoms.arrays["radii"]  # keep
+    calc = BubbleCalculator()
+    atoms2 = atoms[:10]
+    atoms2.arrays["radii"] = atoms.arrays["radii"][:10]
+    atoms2.calc = calc
+    atoms2.get_potential_energy()  # fine
+    with pytest.raises(ValueError):
+        atoms2.set_array("radii", np.ones(11))
+
+
+def test_box_too_small_for_minimum_image_says_what_n_would_do():
+    with pytest.raises(MinimumImageError, match=r"N >= \d+"):
+        random_foam(20, phi=0.75, dim=3, seed=0)
+    atoms = _foam()
+    atoms.arrays["radii"][[3, 7]] = atoms.cell.lengths()[0] / 4
+    atoms.calc = BubbleCalculator()
+    with pytest.raises(MinimumImageError, match="bubbles 3 and 7|bubbles 7 and 3"):
+        atoms.get_potential_energy()
+
+
+def test_coincident_bubbles_are_reported():
+    atoms = _foam()
+    atoms.positions[10] = atoms.positions[11]
+    atoms.calc = BubbleCalculator()
+    with pytest.raises(FoamInputError, match="coincident centres"):
+        atoms.get_forces()
+
+
+def test_2d_foam_off_plane_and_skewed_cells_are_refused():
+    atoms = dense_foam(60, 2, seed=0)
+    atoms.positions[3, 2] = 0.5
+    atoms.calc = BubbleCalculator()
+    with pytest.raises(FoamInputError, match="off the plane"):
+        atoms.get_potential_energy()
+    atoms = _foam()
+    cell = atoms.cell.array.copy()
+    cell[1, 0] = 0.9 * cell[0, 0]
+    atoms.set_cell(cell)
+    atoms.calc = BubbleCalculator()
+    with pytest.raises(FoamInputError, match="too skewed"):
+        atoms.get_potential_energy()
+
+
+def test_bad_parameters():
+    with pytest.raises(ValueError, match="epsilon"):
+        BubbleCalculator(epsilon=-1)
+    with pytest.raises(ValueError, match="skin"):
+        BubbleCalculator(skin=0)

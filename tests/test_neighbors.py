@@ -1,0 +1,92 @@
+"""The polydisperse cell list and Verlet buffer."""
+
+import itertools
+
+import numpy as np
+import pytest
+from conftest import dense_foam
+
+from ase_foam.build import morton_order, random_foam, weibull_radii
+from ase_foam.geometry import box_of
+from ase_foam.neighbors import VerletList, build_half_list, max_pair_excursion
+
+
+def brute_pairs_within(pos, a, cell, dim, rb):
+    shifts = np.array(list(itertools.product([-1, 0, 1], [-1, 0, 1], [-1, 0, 1] if dim == 3 else [0]))) @ cell
+    out = set()
+    for i, j in itertools.combinations(range(len(a)), 2):
+        d = min(np.linalg.norm(pos[i] - pos[j] - sh) for sh in shifts)
+        if d < a[i] + a[j] + rb:
+            out.add((i, j))
+    return out
+
+
+@pytest.mark.parametrize(
+    "dim,tilt,cell_size", [(3, 0.0, None), (2, 0.0, None), (3, 0.07, None), (3, 0.0, 0.25), (3, 0.0, 5.0)]
+)
+def test_list_is_complete_and_non_redundant(dim, tilt, cell_size):
+    atoms = dense_foam(250 if dim == 3 else 80, dim, seed=5, tilt=tilt)
+    pos, a = atoms.positions, atoms.arrays["radii"]
+    nl = VerletList(skin=0.3, cell_size=cell_size)
+    nl.build(pos, a, box_of(atoms))
+    i, j = nl.pairs()
+    # the larger bubble owns each pair (ties by index)
+    assert np.all((a[j] < a[i]) | ((a[j] == a[i]) & (j < i)))
+    listed = [tuple(sorted(p)) for p in zip(i.tolist(), j.tolist(), strict=True)]
+    assert len(set(listed)) == len(listed)
+    assert set(listed) == brute_pairs_within(pos, a, atoms.cell.array, dim, nl.r_buffer)
+
+
+def test_list_grows_from_an_empty_buffer_without_overflow():
+    atoms = dense_foam(250, 3, seed=6)
+    box = box_of(atoms)
+    offsets, partners, m = build_half_list(
+        atoms.positions, atoms.arrays["radii"], box.H, box.Hinv, box.ortho, 3, 0.5, 0.6, np.empty(0, np.int32)
+    )
+    assert m == offsets[-1] and len(partners) >= m > 150
+    assert np.all(np.diff(offsets) >= 0)
+
+
+def test_equal_radii_ties_are_listed_once():
+    atoms = random_foam(100, phi=0.8, dim=3, seed=2, radii=np.full(100, 0.5))
+    nl = VerletList()
+    nl.build(atoms.positions, atoms.arrays["radii"], box_of(atoms))
+    i, j = nl.pairs()
+    assert np.all(j < i)
+    assert len(set(zip(i.tolist(), j.tolist(), strict=True))) == len(i)
+
+
+def test_excursion_counts_signed_radius_growth():
+    pos = np.zeros((3, 3))
+    a = np.ones(3)
+    moved = pos.copy()
+    moved[0, 0] = 0.1
+    grown = a.copy()
+    grown[1] += 0.05
+    grown[2] -= 0.5  # shrinking cannot cause a new contact
+    assert max_pair_excursion(moved, grown, pos, a) == pytest.approx(0.15)
+    nan_pos = moved.copy()
+    nan_pos[2, 1] = np.nan
+    assert max_pair_excursion(nan_pos, grown, pos, a) == np.inf
+
+
+def test_memory_is_linear_in_n():
+    sizes = []
+    for n in (2000, 8000):
+        atoms = random_foam(n, seed=0)
+        nl = VerletList()
+        nl.build(atoms.positions, atoms.arrays["radii"], box_of(atoms))
+        sizes.append(nl.n_pairs / n)
+    assert sizes[1] < 1.2 * sizes[0]
+
+
+def test_weibull_and_morton_helpers():
+    a = weibull_radii(20000, seed=1)
+    # Weibull mean lambda * Gamma(1 + 1/k)
+    from math import gamma
+
+    assert abs(a.mean() - 0.73 * gamma(1 + 1 / 1.75)) < 0.01
+    assert np.all(a > 0)
+    frac = np.random.default_rng(0).random((500, 3))
+    order = morton_order(frac, 3)
+    assert sorted(order.tolist()) == list(range(500))
