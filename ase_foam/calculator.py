@@ -106,8 +106,8 @@ class BubbleCalculator(Calculator):
         Verlet buffer r_buffer as a fraction of the mean radius (default 0.3).
         Affects speed only, never results.
     cell_size : float or None
-        Cell side l_c of the cell list (length units); None uses the mean
-        radius, as the paper does. Affects speed only.
+        Cell side l_c of the cell list (length units); None uses 3 mean radii
+        (see :class:`ase_foam.neighbors.VerletList`). Affects speed only.
     """
 
     implemented_properties = ["energy", "free_energy", "energies", "forces", "stress", "stresses"]

@@ -28,6 +28,19 @@ from numba import njit
 from .neighbors import min_image
 
 
+@njit(cache=True, inline="always")
+def _contact(r2, s, eps):
+    """Pair energy e and force factor g (F_ij = g r_ij) of a contact at r^2 < s^2.
+
+    The overlap is formed as (s - r)/s, exact to a few ulps even for the tiny
+    overlaps of a packing near jamming, and with a single division.
+    """
+    r = math.sqrt(r2)
+    inv_sr = 1.0 / (s * r)
+    ov = (s - r) * (r * inv_sr)
+    return 0.5 * eps * ov * ov, eps * ov * inv_sr
+
+
 @njit(cache=True)
 def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status):
     """Total energy; ``forces`` (N, 3) is overwritten with the total force on each bubble."""
@@ -50,10 +63,8 @@ def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, st
                     status[0] = i
                     status[1] = j
                     continue
-                r = math.sqrt(r2)
-                ov = 1.0 - r / s
-                energy += 0.5 * eps * ov * ov
-                g = eps * ov / (s * r)
+                e, g = _contact(r2, s, eps)
+                energy += e
                 fx = g * dx
                 fy = g * dy
                 fz = g * dz
@@ -126,11 +137,8 @@ def pair_properties(
                     status[0] = i
                     status[1] = j
                     continue
-                r = math.sqrt(r2)
-                ov = 1.0 - r / s
-                e = 0.5 * eps * ov * ov
+                e, g = _contact(r2, s, eps)
                 energy += e
-                g = eps * ov / (s * r)
                 fx = g * dx
                 fy = g * dy
                 fz = g * dz
@@ -223,10 +231,8 @@ def forces_flux(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, forces,
                     status[0] = i
                     status[1] = j
                     continue
-                r = math.sqrt(r2)
-                ov = 1.0 - r / s
-                energy += 0.5 * eps * ov * ov
-                g = eps * ov / (s * r)
+                e, g = _contact(r2, s, eps)
+                energy += e
                 fx = g * dx
                 fy = g * dy
                 fz = g * dz
@@ -285,7 +291,7 @@ def contact_pairs(pos, radii, H, Hinv, ortho, offsets, partners, n_contacts, ci,
 @njit(cache=True, inline="always")
 def _pair_stiffness(dx, dy, dz, r, s, eps, K):
     """3x3 block d^2 V / dr_i dr_i of one contact: V'' n n^T + (V'/r)(I - n n^T)."""
-    ov = 1.0 - r / s
+    ov = (s - r) / s
     d1 = -eps * ov / s  # V'(r)
     d2 = eps / (s * s)  # V''(r)
     n0 = dx / r

@@ -52,6 +52,26 @@ def min_image(dx, dy, dz, H, Hinv, ortho):
     )
 
 
+@njit(cache=True, inline="always")
+def _wrap_index(c, n):
+    # |c| < 2n here; avoids integer division, which is slow in the innermost loops
+    if c < 0:
+        return c + n
+    if c >= n:
+        return c - n
+    return c
+
+
+@njit(cache=True, inline="always")
+def _face_gap(o, u):
+    """Distance, in cell lengths, from a point at u in its cell to the cell o cells away."""
+    if o > 0:
+        return o - u
+    if o < 0:
+        return u - o - 1.0
+    return 0.0
+
+
 @njit(cache=True)
 def build_half_list(pos, radii, H, Hinv, ortho, dim, r_buffer, cell_size, partners):
     """Build the non-redundant buffered list; returns (offsets, partners, n_pairs).
@@ -70,18 +90,21 @@ def build_half_list(pos, radii, H, Hinv, ortho, dim, r_buffer, cell_size, partne
     ntot = nx * ny * nz
 
     cidx = np.empty((n, 3), dtype=np.int64)
+    ufrac = np.zeros((n, 3))  # position inside its cell, in cell units [0, 1)
     cell_of = np.empty(n, dtype=np.int64)
     for i in range(n):
         for k in range(3):
             if k < dim:
                 s = pos[i, 0] * Hinv[0, k] + pos[i, 1] * Hinv[1, k] + pos[i, 2] * Hinv[2, k]
                 s -= math.floor(s)
-                c = int(s * ncell[k])
+                u = s * ncell[k]
+                c = int(u)
                 if c >= ncell[k]:
                     c = ncell[k] - 1
                 elif c < 0:
                     c = 0
                 cidx[i, k] = c
+                ufrac[i, k] = min(max(u - c, 0.0), 1.0)
             else:
                 cidx[i, k] = 0
         cell_of[i] = (cidx[i, 0] * ny + cidx[i, 1]) * nz + cidx[i, 2]
@@ -109,39 +132,70 @@ def build_half_list(pos, radii, H, Hinv, ortho, dim, r_buffer, cell_size, partne
                 q -= 1
             members[q + 1] = m
 
+    # Candidates are scanned from copies in cell order: contiguous memory.
+    spos = np.empty((n, 3))
+    srad = np.empty(n)
+    for p in range(n):
+        m = members[p]
+        spos[p, 0] = pos[m, 0]
+        spos[p, 1] = pos[m, 1]
+        spos[p, 2] = pos[m, 2]
+        srad[p] = radii[m]
+
     offsets = np.empty(n + 1, dtype=np.int64)
     cap = partners.shape[0]
     m_pairs = 0
     lo_k = np.empty(3, dtype=np.int64)
     cnt_k = np.empty(3, dtype=np.int64)
+    ns_k = np.empty(3, dtype=np.int64)
+    full_k = np.empty(3, dtype=np.bool_)
+    clen = np.empty(3)
+    for k in range(3):
+        clen[k] = heights[k] / ncell[k] if k < dim else 0.0
     for i in range(n):
         offsets[i] = m_pairs
         ai = radii[i]
         xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
         reach = 2.0 * ai + r_buffer
+        reach2 = reach * reach
         for k in range(3):
-            ns = int(math.ceil(reach * ncell[k] / heights[k])) if k < dim else 0
-            if 2 * ns + 1 >= ncell[k]:
+            ns = int(math.ceil(reach / clen[k])) if k < dim else 0
+            ns_k[k] = ns
+            full_k[k] = 2 * ns + 1 >= ncell[k]
+            if full_k[k]:
                 lo_k[k] = 0
                 cnt_k[k] = ncell[k]
             else:
                 lo_k[k] = cidx[i, k] - ns
                 cnt_k[k] = 2 * ns + 1
+        # Prune cells that lie entirely beyond the reach (the corners of the
+        # cube of cells); gaps are lower bounds of the distance to the cell.
         for ox in range(cnt_k[0]):
-            cx = (lo_k[0] + ox) % nx
+            gx = 0.0 if full_k[0] else _face_gap(ox - ns_k[0], ufrac[i, 0]) * clen[0]
+            if gx * gx >= reach2:
+                continue
+            cx = _wrap_index(lo_k[0] + ox, nx)
             for oy in range(cnt_k[1]):
-                cy = (lo_k[1] + oy) % ny
+                gy = 0.0 if full_k[1] else _face_gap(oy - ns_k[1], ufrac[i, 1]) * clen[1]
+                gxy = gx * gx + gy * gy if ortho else max(gx, gy) ** 2
+                if gxy >= reach2:
+                    continue
+                cy = _wrap_index(lo_k[1] + oy, ny)
                 for oz in range(cnt_k[2]):
-                    cz = (lo_k[2] + oz) % nz
+                    gz = 0.0 if full_k[2] else _face_gap(oz - ns_k[2], ufrac[i, 2]) * clen[2]
+                    gxyz = gxy + gz * gz if ortho else max(gxy, gz * gz)
+                    if gxyz >= reach2:
+                        continue
+                    cz = _wrap_index(lo_k[2] + oz, nz)
                     c = (cx * ny + cy) * nz + cz
                     for p in range(cell_start[c], cell_start[c + 1]):
-                        j = members[p]
-                        aj = radii[j]
-                        if aj > ai or (aj == ai and j >= i):
+                        aj = srad[p]
+                        if aj > ai or (aj == ai and members[p] >= i):
                             break  # sorted by (radius, index): nothing smaller follows
-                        dx, dy, dz = min_image(xi - pos[j, 0], yi - pos[j, 1], zi - pos[j, 2], H, Hinv, ortho)
+                        dx, dy, dz = min_image(xi - spos[p, 0], yi - spos[p, 1], zi - spos[p, 2], H, Hinv, ortho)
                         cut = ai + aj + r_buffer
                         if dx * dx + dy * dy + dz * dz < cut * cut:
+                            j = members[p]
                             if m_pairs == cap:
                                 cap = max(2 * cap, 16)
                                 grown = np.empty(cap, dtype=partners.dtype)
@@ -186,8 +240,10 @@ class VerletList:
         build (dimensionless, default 0.3). Larger skins mean fewer rebuilds but
         more list entries per force call.
     cell_size : float or None
-        Cell side ``l_c`` in length units; None uses the mean radius, as the
-        paper does.
+        Cell side ``l_c`` in length units. None uses 3 mean radii: the paper
+        suggests about one mean radius, but with the per-bubble search range
+        a cell of ~3 <a> scans fewer empty cells and builds the Weibull foam
+        about 3x faster here (docs/benchmarks.md); results do not depend on it.
     """
 
     def __init__(self, skin: float = 0.3, cell_size: float | None = None):
@@ -209,7 +265,7 @@ class VerletList:
     def build(self, positions: np.ndarray, radii: np.ndarray, box: Box) -> None:
         mean_a = float(np.mean(radii)) if len(radii) else 1.0
         self.r_buffer = self.skin * mean_a
-        l_c = self.cell_size if self.cell_size is not None else mean_a
+        l_c = self.cell_size if self.cell_size is not None else 3.0 * mean_a
         self.offsets, self.partners, self.n_pairs = build_half_list(
             positions, radii, box.H, box.Hinv, box.ortho, box.dim, self.r_buffer, l_c, self.partners
         )
