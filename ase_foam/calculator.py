@@ -45,10 +45,25 @@ class FoamState:
         return len(self.radii)
 
 
+_BOX_CACHE: dict[tuple[bytes, int], Box] = {}
+
+
+def cached_box(cell: np.ndarray, dim: int) -> Box:
+    """:func:`make_box` memoised on the exact cell (validation and inverses once per cell)."""
+    key = (np.ascontiguousarray(cell, dtype=np.float64).tobytes(), dim)
+    box = _BOX_CACHE.get(key)
+    if box is None:
+        box = make_box(cell, dim)
+        if len(_BOX_CACHE) > 64:
+            _BOX_CACHE.clear()
+        _BOX_CACHE[key] = box
+    return box
+
+
 def foam_state(atoms: Atoms) -> FoamState:
     """Validate ``atoms`` as a foam and return its arrays (no copies where avoidable)."""
     dim = dimension_of(atoms)
-    box = make_box(atoms.cell.array, dim)
+    box = cached_box(atoms.cell.array, dim)
     radii = get_radii(atoms)
     pos = np.ascontiguousarray(atoms.positions, dtype=np.float64)
     check_positions(pos, dim, radii)
@@ -132,14 +147,26 @@ class BubbleCalculator(Calculator):
             self.nl = VerletList(self.parameters["skin"], self.parameters["cell_size"])
         return changed
 
-    # ASE compares positions, numbers, cell, pbc, charges and magmoms only.
+    # ASE compares positions, numbers, cell, pbc, charges and magmoms (with
+    # np.allclose, a large part of a small system's call time) but not the
+    # radii. Exact comparison is both faster and never misses a change.
     def check_state(self, atoms: Atoms, tol: float = 1e-15) -> list[str]:
-        changes = Calculator.check_state(self, atoms, tol)
-        if self.atoms is not None and "radii" not in changes:
-            old = self.atoms.arrays.get(RADII)
-            new = atoms.arrays.get(RADII)
-            if old is None or new is None or old.shape != new.shape or not np.array_equal(old, new):
-                changes.append("radii")
+        old = self.atoms
+        if old is None:
+            return ["positions", "numbers", "cell", "pbc", "radii"]
+        changes = []
+        if old.positions.shape != atoms.positions.shape or not np.array_equal(old.positions, atoms.positions):
+            changes.append("positions")
+        if not np.array_equal(old.numbers, atoms.numbers):
+            changes.append("numbers")
+        if not np.array_equal(old.cell.array, atoms.cell.array):
+            changes.append("cell")
+        if not np.array_equal(old.pbc, atoms.pbc):
+            changes.append("pbc")
+        a_old = old.arrays.get(RADII)
+        a_new = atoms.arrays.get(RADII)
+        if a_old is None or a_new is None or a_old.shape != a_new.shape or not np.array_equal(a_old, a_new):
+            changes.append("radii")
         return changes
 
     # ------------------------------------------------------------------ core

@@ -210,8 +210,10 @@ def forces_flux(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, forces,
     flux[:] = 0.0
     energy = 0.0
     for i in range(n):
-        xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
         ai = radii[i]
+        if ai <= 0.0:
+            continue
+        xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
         inv_ai = 1.0 / ai
         fxi = 0.0
         fyi = 0.0
@@ -224,6 +226,8 @@ def forces_flux(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, forces,
             s = ai + aj
             r2 = dx * dx + dy * dy + dz * dz
             if r2 < s * s:
+                if aj <= 0.0:
+                    continue  # a bubble that vanished within a multi-stage step
                 q = (inv_ai - 1.0 / aj) * overlap_area(r2, ai, aj, dim)
                 qi += q
                 flux[j] -= q
@@ -380,3 +384,35 @@ def hessian_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, o
                         acc += K[a, b] * (v[i, b] - v[j, b])
                     out[i, a] += acc
                     out[j, a] -= acc
+
+
+@njit(cache=True)
+def contact_stiffness(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, ci, cj, K):
+    """Per-contact stiffness blocks of the Hessian: H = sum_c K_c (e_i - e_j)(e_i - e_j)^T.
+
+    Fills ``ci``, ``cj`` and ``K`` (capacity >= listed pairs); returns the
+    number of contacts. In 2D the z rows and columns are zero.
+    """
+    n = pos.shape[0]
+    m = 0
+    Kt = np.empty((3, 3))
+    for i in range(n):
+        ai = radii[i]
+        if ai <= 0.0:
+            continue
+        for p in range(offsets[i], offsets[i + 1]):
+            j = partners[p]
+            if radii[j] <= 0.0:
+                continue
+            dx, dy, dz = min_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2], H, Hinv, ortho)
+            s = ai + radii[j]
+            r2 = dx * dx + dy * dy + dz * dz
+            if r2 < s * s and r2 > 0.0:
+                _pair_stiffness(dx, dy, dz, math.sqrt(r2), s, eps, Kt)
+                for a in range(3):
+                    for b in range(3):
+                        K[m, a, b] = Kt[a, b] if (a < dim and b < dim) else 0.0
+                ci[m] = i
+                cj[m] = j
+                m += 1
+    return m

@@ -230,6 +230,34 @@ def max_pair_excursion(pos, radii, ref_pos, ref_radii):
     return top1 + top2
 
 
+@njit(cache=True)
+def rebuild(pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, partners):
+    """Fresh build at the current state; updates ``ref_pos``, ``ref_rad``, ``r_buffer[0]`` in place.
+
+    ``r_buffer = skin * <a>`` and, for ``cell_size <= 0``, ``l_c = 3 <a>``, both
+    from the current mean radius. Returns (offsets, partners, n_pairs).
+    """
+    n = pos.shape[0]
+    mean_a = radii.mean() if n > 0 else 1.0
+    r_buffer[0] = skin * mean_a
+    l_c = cell_size if cell_size > 0.0 else 3.0 * mean_a
+    offsets, partners, m = build_half_list(pos, radii, H, Hinv, ortho, dim, r_buffer[0], l_c, partners)
+    ref_pos[:, :] = pos
+    ref_rad[:] = radii
+    return offsets, partners, m
+
+
+@njit(cache=True)
+def refresh(pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, offsets, partners):
+    """Rebuild if the Verlet buffer is exhausted; returns (offsets, partners, rebuilt)."""
+    if max_pair_excursion(pos, radii, ref_pos, ref_rad) > r_buffer[0]:
+        offsets, partners, _ = rebuild(
+            pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, partners
+        )
+        return offsets, partners, True
+    return offsets, partners, False
+
+
 class VerletList:
     """Buffered polydisperse half neighbour list, rebuilt only when needed.
 
@@ -253,7 +281,7 @@ class VerletList:
             raise ValueError(f"cell_size={cell_size!r}: must be None or a finite length > 0")
         self.skin = float(skin)
         self.cell_size = cell_size
-        self.r_buffer = 0.0
+        self._r_buffer = np.zeros(1)
         self.offsets = np.zeros(1, dtype=np.int64)
         self.partners = np.empty(0, dtype=np.int32)
         self.n_pairs = 0
@@ -263,23 +291,42 @@ class VerletList:
         self.ref_H: np.ndarray | None = None
 
     def build(self, positions: np.ndarray, radii: np.ndarray, box: Box) -> None:
-        mean_a = float(np.mean(radii)) if len(radii) else 1.0
-        self.r_buffer = self.skin * mean_a
-        l_c = self.cell_size if self.cell_size is not None else 3.0 * mean_a
-        self.offsets, self.partners, self.n_pairs = build_half_list(
-            positions, radii, box.H, box.Hinv, box.ortho, box.dim, self.r_buffer, l_c, self.partners
+        n = len(radii)
+        if self.ref_positions is None or self.ref_positions.shape != (n, 3):
+            self.ref_positions = np.empty((n, 3))
+            self.ref_radii = np.empty(n)
+        self.offsets, self.partners, self.n_pairs = rebuild(
+            positions,
+            radii,
+            box.H,
+            box.Hinv,
+            box.ortho,
+            box.dim,
+            self.skin,
+            self.cell_size_arg,
+            self.ref_positions,
+            self.ref_radii,
+            self._r_buffer,
+            self.partners,
         )
-        self.ref_positions = positions.copy()
-        self.ref_radii = radii.copy()
         self.ref_H = box.H.copy()
         self.n_builds += 1
+
+    @property
+    def cell_size_arg(self) -> float:
+        """``cell_size`` as the numba loops take it (<= 0 means 3 <a>)."""
+        return -1.0 if self.cell_size is None else float(self.cell_size)
+
+    @property
+    def r_buffer(self) -> float:
+        return float(self._r_buffer[0])
 
     def needs_rebuild(self, positions: np.ndarray, radii: np.ndarray, box: Box) -> bool:
         if self.ref_positions is None or self.ref_positions.shape != positions.shape:
             return True
         if not np.array_equal(self.ref_H, box.H):
             return True
-        return max_pair_excursion(positions, radii, self.ref_positions, self.ref_radii) > self.r_buffer
+        return max_pair_excursion(positions, radii, self.ref_positions, self.ref_radii) > self._r_buffer[0]
 
     def update(self, positions: np.ndarray, radii: np.ndarray, box: Box) -> bool:
         """Make the list valid for this state; True if it was rebuilt."""

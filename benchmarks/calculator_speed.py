@@ -125,7 +125,11 @@ def bench_jax_md(n: int) -> dict | None:
     displacement, _ = space.periodic(L)
     sigma = jnp.asarray(2.0 * atoms.arrays["radii"], dtype=jnp.float64)  # (s_i + s_j)/2 = a_i + a_j
     neighbor_fn, energy_fn = energy.soft_sphere_neighbor_list(
-        displacement, L, sigma=sigma, alpha=2.0, dr_threshold=0.3 * float(np.mean(atoms.arrays["radii"])),
+        displacement,
+        L,
+        sigma=sigma,
+        alpha=2.0,
+        dr_threshold=0.3 * float(np.mean(atoms.arrays["radii"])),
         format=partition.Dense,
     )
     pos = jnp.asarray(atoms.positions % L, dtype=jnp.float64)
@@ -149,13 +153,14 @@ def bench_jax_md(n: int) -> dict | None:
 
 def peak_memory_subprocess(n: int) -> float:
     """Peak RSS (MB) of a fresh process that builds the list and computes forces at N."""
+    # VmHWM, not ru_maxrss: Linux carries ru_maxrss of the parent across exec
     code = (
-        "import resource, numpy as np\n"
         "from ase_foam import random_foam, BubbleCalculator\n"
         f"a = random_foam({n}, seed=0)\n"
         "a.calc = BubbleCalculator()\n"
         "a.get_forces()\n"
-        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)\n"
+        "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0]\n"
+        "print(int(hwm.split()[1]) / 1024)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return float(out.stdout.strip().splitlines()[-1])
@@ -193,8 +198,8 @@ def chart(rows: list[dict], path: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10_000, 100_000, 1_000_000])
-    parser.add_argument("--ase-max", type=int, default=100_000, help="largest N for the ASE-only peer")
-    parser.add_argument("--jax-max", type=int, default=100_000, help="largest N for JAX-MD")
+    parser.add_argument("--ase-max", type=int, default=10_000, help="largest N for the ASE-only peer")
+    parser.add_argument("--jax-max", type=int, default=10_000, help="largest N for JAX-MD")
     parser.add_argument("--no-jax", action="store_true")
     args = parser.parse_args()
 

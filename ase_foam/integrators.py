@@ -1,0 +1,576 @@
+"""Time integrators for xi dr/dt = F(r, a), dV/dt = Q(r, a): one numba loop for all.
+
+The state is y = (positions r, volumes V); radii follow from volumes. The
+right-hand side f(y) = (F/xi, Q) comes from one pass over the neighbour list
+(:func:`ase_foam.kernels.forces_flux`).
+
+Methods (``METHODS``), all behind :func:`advance`:
+
+``euler``
+    Explicit Euler, the paper's method; 1 force evaluation per step; stable
+    for dt < 2 xi / lambda_max.
+``heun``
+    Heun / explicit trapezoidal RK2; 2 evaluations; same real stability
+    interval as Euler (|1 + z + z^2/2| <= 1 on [-2, 0]), error O(dt^2).
+``rk4``
+    Classical Runge-Kutta; 4 evaluations; stable to dt < 2.785 xi / lambda_max.
+``bs23``
+    Bogacki-Shampine 3(2) embedded pair with error control (first same as
+    last: 3 evaluations per accepted step). The tolerance ``rtol`` applies to
+    displacements in units of the mean radius and to relative volume changes;
+    it picks its own dt, including the stability-limited one.
+``ros1``
+    Linearly implicit (Rosenbrock) Euler for the positions: (I + dt H/xi) dr =
+    dt F/xi, one sparse solve per step; ripening explicit. L-stable, so no
+    dt limit from lambda_max for a stable landscape; first order.
+``ros2``
+    The L-stable second-order Rosenbrock method ROS2 of Verwer et al. (1999),
+    gamma = 1 + 1/sqrt(2), with the same matrix for both stages; ripening
+    enters explicitly through the stage right-hand sides (its Jacobian is
+    left out: the flux is not stiff, its time scale <a>^2/alpha >> xi/eps,
+    and ROS2 keeps order 2 for any such approximate Jacobian, a W-method).
+
+Implicit solves use preconditioned conjugate gradients (block Jacobi) on the
+per-contact stiffness blocks, entirely in numba. The matrix I + c H is
+positive definite unless the landscape has a negative curvature
+|lambda_min| > 1/c; then the step is too long to resolve that instability and
+the loop stops with a clear reason.
+
+Divergence detection (explicit fixed-step methods): the step stops when the
+energy or a position turns non-finite, when a bubble moves more than
+``max_disp`` mean radii in one step, or when consecutive steps point in
+opposite directions while growing for ``osc_limit`` steps in a row, the
+signature of a mode with |1 - dt lambda / xi| > 1.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from . import kernels
+from .neighbors import refresh
+from .ripening import apply_rate_law, radii_from_volumes, remove_vanished
+
+EULER, HEUN, RK4, BS23, ROS1, ROS2 = 0, 1, 2, 3, 4, 5
+METHODS = {"euler": EULER, "heun": HEUN, "rk4": RK4, "bs23": BS23, "ros1": ROS1, "ros2": ROS2}
+EXPLICIT_FIXED = ("euler", "heun", "rk4")
+ADAPTIVE = ("bs23",)
+IMPLICIT = ("ros1", "ros2")
+EVALS_PER_STEP = {"euler": 1, "heun": 2, "rk4": 4, "bs23": 3, "ros1": 1, "ros2": 2}
+ORDER = {"euler": 1, "heun": 2, "rk4": 4, "bs23": 3, "ros1": 1, "ros2": 2}
+
+# stop codes
+RUNNING, TIME_REACHED, REMOVAL, SPANNING, DIVERGED, COINCIDENT, SOLVER_FAILED, DT_UNDERFLOW, TOO_FEW = range(9)
+STOP_REASONS = {
+    RUNNING: "steps",
+    TIME_REACHED: "time",
+    REMOVAL: "removal",
+    SPANNING: "spanning",
+    DIVERGED: "diverged",
+    COINCIDENT: "coincident",
+    SOLVER_FAILED: "solver",
+    DT_UNDERFLOW: "dt_underflow",
+    TOO_FEW: "too_few",
+}
+
+# indices into the float parameter array ``prm``
+P_XI, P_ALPHA, P_BMF, P_EPS, P_RIPEN, P_RTOL, P_MAXDISP, P_OSC, P_CGTOL, P_CGMAX, P_HALFH, P_DTMIN = range(12)
+N_PRM = 12
+# indices into the float state ``fs``
+F_T, F_DT, F_ENERGY, F_TSTOP, F_MEANA = range(5)
+N_FS = 5
+# indices into the integer counters ``cnt``
+C_EVALS, C_BUILDS, C_ACCEPTED, C_REJECTED, C_OSC, C_CGITER, C_HAVEK1, C_MINN = range(8)
+N_CNT = 8
+
+GAMMA_ROS2 = 1.0 + 1.0 / math.sqrt(2.0)
+
+
+def tableau(method: str):
+    """Butcher tableau (A, b, b_error, c) of the explicit methods (b_error: b - b_hat)."""
+    if method == "euler":
+        A = np.zeros((1, 1))
+        b = np.array([1.0])
+        e = np.zeros(1)
+    elif method == "heun":
+        A = np.array([[0.0, 0.0], [1.0, 0.0]])
+        b = np.array([0.5, 0.5])
+        e = np.zeros(2)
+    elif method == "rk4":
+        A = np.zeros((4, 4))
+        A[1, 0] = 0.5
+        A[2, 1] = 0.5
+        A[3, 2] = 1.0
+        b = np.array([1 / 6, 1 / 3, 1 / 3, 1 / 6])
+        e = np.zeros(4)
+    elif method == "bs23":
+        A = np.zeros((4, 4))
+        A[1, 0] = 0.5
+        A[2, 1] = 0.75
+        A[3, 0], A[3, 1], A[3, 2] = 2 / 9, 1 / 3, 4 / 9
+        b = np.array([2 / 9, 1 / 3, 4 / 9, 0.0])
+        bhat = np.array([7 / 24, 1 / 4, 1 / 3, 1 / 8])
+        e = b - bhat
+    else:
+        A = np.zeros((1, 1))
+        b = np.array([1.0])
+        e = np.zeros(1)
+    return A, b, e
+
+
+@njit(cache=True)
+def _rhs(
+    pos,
+    vol,
+    radii,
+    H,
+    Hinv,
+    ortho,
+    dim,
+    prm,
+    skin,
+    cell_size,
+    ref_pos,
+    ref_rad,
+    r_buffer,
+    offsets,
+    partners,
+    kp,
+    kv,
+    fs,
+    cnt,
+    status,
+    radii_valid,
+):
+    """k = f(y): kp <- F/xi, kv <- dV/dt. Returns (energy, offsets, partners).
+
+    Radii are derived from ``vol`` unless ``radii_valid`` (then ``radii`` and
+    ``fs[F_MEANA]`` already describe this state).
+    """
+    if radii_valid:
+        mean_a = fs[F_MEANA]
+    else:
+        mean_a, _, _ = radii_from_volumes(vol, radii, dim)
+        fs[F_MEANA] = mean_a
+    offsets, partners, rebuilt = refresh(
+        pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, offsets, partners
+    )
+    if rebuilt:
+        cnt[C_BUILDS] += 1
+    cnt[C_EVALS] += 1
+    eps = prm[P_EPS]
+    if prm[P_RIPEN] > 0.0:
+        energy = kernels.forces_flux(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, kp, kv, status)
+        apply_rate_law(kv, radii, mean_a, prm[P_ALPHA], prm[P_BMF], kv)
+    else:
+        energy = kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, kp, status)
+        kv[:] = 0.0
+    inv_xi = 1.0 / prm[P_XI]
+    n = pos.shape[0]
+    for i in range(n):
+        kp[i, 0] *= inv_xi
+        kp[i, 1] *= inv_xi
+        kp[i, 2] *= inv_xi
+    return energy, offsets, partners
+
+
+@njit(cache=True)
+def _pcg(ci, cj, K, m, c, Dinv, b, x, r, z, p, Ap, tol, maxiter):
+    """Solve (I + c H) x = b by block-Jacobi PCG, H = sum_contacts K. Returns iterations, -1 on failure."""
+    n = b.shape[0]
+    x[:, :] = 0.0
+    r[:, :] = b
+    bnorm = math.sqrt(np.sum(b * b))
+    if bnorm == 0.0:
+        return 0
+    for i in range(n):
+        for a in range(3):
+            z[i, a] = Dinv[i, a, 0] * r[i, 0] + Dinv[i, a, 1] * r[i, 1] + Dinv[i, a, 2] * r[i, 2]
+    p[:, :] = z
+    rz = np.sum(r * z)
+    for it in range(1, maxiter + 1):
+        # Ap = p + c sum_contacts K (p_i - p_j) on i, minus on j
+        Ap[:, :] = p
+        for q in range(m):
+            i = ci[q]
+            j = cj[q]
+            for a in range(3):
+                acc = (
+                    K[q, a, 0] * (p[i, 0] - p[j, 0])
+                    + K[q, a, 1] * (p[i, 1] - p[j, 1])
+                    + K[q, a, 2] * (p[i, 2] - p[j, 2])
+                )
+                Ap[i, a] += c * acc
+                Ap[j, a] -= c * acc
+        pAp = np.sum(p * Ap)
+        if not pAp > 0.0:
+            return -1  # indefinite: the step cannot resolve a negative curvature
+        step = rz / pAp
+        x += step * p
+        r -= step * Ap
+        if math.sqrt(np.sum(r * r)) <= tol * bnorm:
+            return it
+        for i in range(n):
+            for a in range(3):
+                z[i, a] = Dinv[i, a, 0] * r[i, 0] + Dinv[i, a, 1] * r[i, 1] + Dinv[i, a, 2] * r[i, 2]
+        rz_new = np.sum(r * z)
+        p *= rz_new / rz
+        p += z
+        rz = rz_new
+    return -1
+
+
+@njit(cache=True)
+def _block_jacobi(ci, cj, K, m, c, n, Dinv):
+    D = np.zeros((n, 3, 3))
+    for i in range(n):
+        for a in range(3):
+            D[i, a, a] = 1.0
+    for q in range(m):
+        i = ci[q]
+        j = cj[q]
+        for a in range(3):
+            for b in range(3):
+                D[i, a, b] += c * K[q, a, b]
+                D[j, a, b] += c * K[q, a, b]
+    for i in range(n):
+        Dinv[i] = np.linalg.inv(D[i])
+
+
+@njit(cache=True)
+def advance(
+    method,
+    A,
+    bw,
+    be,
+    pos,
+    vol,
+    radii,
+    H,
+    Hinv,
+    ortho,
+    dim,
+    prm,
+    skin,
+    cell_size,
+    ref_pos,
+    ref_rad,
+    r_buffer,
+    offsets,
+    partners,
+    fs,
+    cnt,
+    kp,
+    kv,
+    ypos,
+    yvol,
+    rad_before,
+    dprev,
+    removed,
+    status,
+    max_steps,
+):
+    """Advance up to ``max_steps`` accepted steps or until ``fs[F_TSTOP]``.
+
+    Returns (steps, stop code, offsets, partners, n_removed). On exit with
+    ``cnt[C_HAVEK1] == 1``, ``kp[0]``/``kv[0]`` hold f(y) and ``fs[F_ENERGY]``
+    the energy of the final state.
+    """
+    n = pos.shape[0]
+    S = A.shape[0]
+    steps = 0
+    stop = RUNNING
+    n_removed = 0
+    xi = prm[P_XI]
+    rtol = prm[P_RTOL]
+    adaptive = method == BS23
+    implicit = method == ROS1 or method == ROS2
+    explicit_fixed = not adaptive and not implicit
+    t_stop = fs[F_TSTOP]
+    # implicit work arrays (allocated once per call)
+    cap = partners.shape[0] if implicit else 1
+    ci = np.empty(cap, dtype=np.int64)
+    cj = np.empty(cap, dtype=np.int64)
+    Kc = np.empty((cap, 3, 3))
+    Dinv = np.empty((n if implicit else 1, 3, 3))
+    w1 = np.empty((n if implicit else 1, 3))
+    w2 = np.empty_like(w1)
+    w3 = np.empty_like(w1)
+    w4 = np.empty_like(w1)
+    e_s = 0.0
+    h_nominal = 0.0
+    radii_valid = False
+    while True:
+        if cnt[C_HAVEK1] == 0:
+            fs[F_ENERGY], offsets, partners = _rhs(
+                pos,
+                vol,
+                radii,
+                H,
+                Hinv,
+                ortho,
+                dim,
+                prm,
+                skin,
+                cell_size,
+                ref_pos,
+                ref_rad,
+                r_buffer,
+                offsets,
+                partners,
+                kp[0],
+                kv[0],
+                fs,
+                cnt,
+                status,
+                radii_valid,
+            )
+            radii_valid = True
+            cnt[C_HAVEK1] = 1
+            if status[0] >= 0:
+                stop = COINCIDENT
+                break
+            if not math.isfinite(fs[F_ENERGY]):
+                stop = DIVERGED
+                break
+        if steps >= max_steps:
+            break
+        if fs[F_T] >= t_stop:
+            stop = TIME_REACHED
+            break
+        h = fs[F_DT]
+        clipped = False
+        if adaptive and fs[F_T] + h >= t_stop:
+            h_nominal = h
+            h = t_stop - fs[F_T]
+            clipped = True
+        mean_a = fs[F_MEANA]
+        rad_before[:] = radii  # radii of the current state y (valid here)
+        # ---------------------------------------------------------- stages
+        if implicit:
+            gamma = 1.0 if method == ROS1 else GAMMA_ROS2
+            c = gamma * h / xi
+            m = kernels.contact_stiffness(
+                pos, rad_before, H, Hinv, ortho, dim, offsets, partners, prm[P_EPS], ci, cj, Kc
+            )
+            _block_jacobi(ci, cj, Kc, m, c, n, Dinv)
+            it = _pcg(ci, cj, Kc, m, c, Dinv, kp[0], kp[1], w1, w2, w3, w4, prm[P_CGTOL], int(prm[P_CGMAX]))
+            if it < 0:
+                stop = SOLVER_FAILED
+                break
+            cnt[C_CGITER] += it
+            if method == ROS1:
+                for i in range(n):
+                    for a in range(3):
+                        ypos[i, a] = pos[i, a] + h * kp[1, i, a]
+                    yvol[i] = vol[i] + h * kv[0, i]
+            else:
+                for i in range(n):
+                    for a in range(3):
+                        ypos[i, a] = pos[i, a] + h * kp[1, i, a]
+                    yvol[i] = vol[i] + h * kv[0, i]
+                _, offsets, partners = _rhs(
+                    ypos,
+                    yvol,
+                    radii,
+                    H,
+                    Hinv,
+                    ortho,
+                    dim,
+                    prm,
+                    skin,
+                    cell_size,
+                    ref_pos,
+                    ref_rad,
+                    r_buffer,
+                    offsets,
+                    partners,
+                    kp[2],
+                    kv[2],
+                    fs,
+                    cnt,
+                    status,
+                    False,
+                )
+                if status[0] >= 0:
+                    stop = COINCIDENT
+                    break
+                for i in range(n):
+                    for a in range(3):
+                        kp[2, i, a] -= 2.0 * kp[1, i, a]
+                it = _pcg(ci, cj, Kc, m, c, Dinv, kp[2], kp[3], w1, w2, w3, w4, prm[P_CGTOL], int(prm[P_CGMAX]))
+                if it < 0:
+                    stop = SOLVER_FAILED
+                    break
+                cnt[C_CGITER] += it
+                for i in range(n):
+                    for a in range(3):
+                        ypos[i, a] = pos[i, a] + h * (1.5 * kp[1, i, a] + 0.5 * kp[3, i, a])
+                    yvol[i] = vol[i] + 0.5 * h * (kv[0, i] + kv[2, i])
+        else:
+            failed = False
+            for s in range(1, S):
+                for i in range(n):
+                    for a in range(3):
+                        acc = 0.0
+                        for q in range(s):
+                            acc += A[s, q] * kp[q, i, a]
+                        ypos[i, a] = pos[i, a] + h * acc
+                    acc = 0.0
+                    for q in range(s):
+                        acc += A[s, q] * kv[q, i]
+                    yvol[i] = vol[i] + h * acc
+                e_s, offsets, partners = _rhs(
+                    ypos,
+                    yvol,
+                    radii,
+                    H,
+                    Hinv,
+                    ortho,
+                    dim,
+                    prm,
+                    skin,
+                    cell_size,
+                    ref_pos,
+                    ref_rad,
+                    r_buffer,
+                    offsets,
+                    partners,
+                    kp[s],
+                    kv[s],
+                    fs,
+                    cnt,
+                    status,
+                    False,
+                )
+                if status[0] >= 0 or not math.isfinite(e_s):
+                    failed = True
+                    break
+            if failed:
+                stop = COINCIDENT if status[0] >= 0 else DIVERGED
+                break
+            for i in range(n):
+                for a in range(3):
+                    acc = 0.0
+                    for q in range(S):
+                        acc += bw[q] * kp[q, i, a]
+                    ypos[i, a] = pos[i, a] + h * acc
+                acc = 0.0
+                for q in range(S):
+                    acc += bw[q] * kv[q, i]
+                yvol[i] = vol[i] + h * acc
+            if adaptive:
+                # error in displacement (units of rtol * <a>) and in volume (units of rtol * V_i)
+                err2 = 0.0
+                sc_len = rtol * mean_a
+                for i in range(n):
+                    for a in range(dim):
+                        acc = 0.0
+                        for q in range(S):
+                            acc += be[q] * kp[q, i, a]
+                        err2 += (h * acc / sc_len) ** 2
+                    acc = 0.0
+                    for q in range(S):
+                        acc += be[q] * kv[q, i]
+                    sc_v = rtol * max(abs(vol[i]), 1e-12)
+                    err2 += (h * acc / sc_v) ** 2
+                err = math.sqrt(err2 / max(n * (dim + 1), 1))
+                if not math.isfinite(err) or err > 1.0:
+                    radii[:] = rad_before  # the stages left their own radii behind
+                    cnt[C_REJECTED] += 1
+                    fac = 0.2 if not math.isfinite(err) else max(0.2, 0.9 * err ** (-1.0 / 3.0))
+                    fs[F_DT] = h * fac
+                    if fs[F_DT] < prm[P_DTMIN]:
+                        stop = DT_UNDERFLOW
+                        break
+                    continue
+                fs[F_DT] = h * min(5.0, max(0.2, 0.9 * err ** (-1.0 / 3.0) if err > 0.0 else 5.0))
+        # --------------------------------------------------- accepted step
+        max_d2 = 0.0
+        dot = 0.0
+        dn2 = 0.0
+        dp2 = 0.0
+        for i in range(n):
+            for a in range(3):
+                d = ypos[i, a] - pos[i, a]
+                dot += d * dprev[i, a]
+                dn2 += d * d
+                dp2 += dprev[i, a] * dprev[i, a]
+                dprev[i, a] = d
+            di2 = dprev[i, 0] ** 2 + dprev[i, 1] ** 2 + dprev[i, 2] ** 2
+            if di2 > max_d2:
+                max_d2 = di2
+        if not math.isfinite(max_d2) or math.sqrt(max_d2) > prm[P_MAXDISP] * mean_a:
+            stop = DIVERGED
+            break
+        if explicit_fixed:
+            if dot < -0.5 * math.sqrt(dn2 * dp2) and dn2 > dp2:
+                cnt[C_OSC] += 1
+                if cnt[C_OSC] >= prm[P_OSC]:
+                    stop = DIVERGED
+                    break
+            else:
+                cnt[C_OSC] = 0
+        pos[:, :] = ypos
+        vol[:] = yvol
+        if clipped:
+            fs[F_T] = t_stop  # land exactly on the requested time
+            fs[F_DT] = max(fs[F_DT], h_nominal) if fs[F_DT] >= h else fs[F_DT]
+        else:
+            fs[F_T] += h
+        steps += 1
+        cnt[C_ACCEPTED] += 1
+        # FSAL: the last bs23 stage is f(y_new)
+        if adaptive:
+            kp[0, :, :] = kp[S - 1]
+            kv[0, :] = kv[S - 1]
+            fs[F_ENERGY] = e_s
+            cnt[C_HAVEK1] = 1
+        else:
+            cnt[C_HAVEK1] = 0
+        vanished = False
+        for i in range(n):
+            if vol[i] <= 0.0 and rad_before[i] > 0.0:
+                vanished = True
+                break
+        if vanished:
+            n_removed = remove_vanished(vol, pos, rad_before, H, Hinv, ortho, removed, n_removed)
+            cnt[C_HAVEK1] = 0
+            stop = REMOVAL
+            break
+        mean_a, top1, top2 = radii_from_volumes(vol, radii, dim)
+        fs[F_MEANA] = mean_a
+        radii_valid = True
+        if top1 + top2 >= prm[P_HALFH]:
+            stop = SPANNING
+            break
+    if cnt[C_HAVEK1] == 0 and stop != COINCIDENT and stop != DIVERGED and stop != REMOVAL:
+        # leave f(y) and the energy of the final state for the caller (and the next step)
+        fs[F_ENERGY], offsets, partners = _rhs(
+            pos,
+            vol,
+            radii,
+            H,
+            Hinv,
+            ortho,
+            dim,
+            prm,
+            skin,
+            cell_size,
+            ref_pos,
+            ref_rad,
+            r_buffer,
+            offsets,
+            partners,
+            kp[0],
+            kv[0],
+            fs,
+            cnt,
+            status,
+            radii_valid,
+        )
+        cnt[C_HAVEK1] = 1
+    return steps, stop, offsets, partners, n_removed
