@@ -43,7 +43,7 @@ from .calculator import BubbleCalculator, foam_state, raise_if_coincident
 from .geometry import RADII, FoamInputError, box_of
 from .io import FoamTrajectoryError, FoamTrajectoryWriter, count_frames, read
 from .protocols import random_positions
-from .ripening import radii_from_volumes, volumes_from_radii
+from .ripening import apply_rate_law, radii_from_volumes, remove_vanished, volumes_from_radii
 from .stability import REAL_STABILITY_EXTENT, lambda_max
 
 DEFAULT_FRAME_PROPERTIES = ("energy", "energies", "stresses")
@@ -241,6 +241,7 @@ class RipeningDynamics(MolecularDynamics):
             atoms.set_tags(np.arange(st.n))  # give ids to a foam that had none
         self.ids = atoms.get_tags().copy()
         self.fs = np.zeros(I.N_FS)
+        self.fs[I.F_MEANA] = float(self.radii.mean())
         self.fs[I.F_T] = float(atoms.info.get("time", 0.0))
         dt_next = atoms.info.pop("dt_next", None)
         self.fs[I.F_DT] = float(dt_next) if (dt_next and self.integrator in I.ADAPTIVE) else self.dt
@@ -250,6 +251,8 @@ class RipeningDynamics(MolecularDynamics):
         self.fs[I.F_TSTOP] = np.inf
         self.cnt = np.zeros(I.N_CNT, dtype=np.int64)
         self.nsteps = int(atoms.info.get("step", 0))
+        self._t_origin = float(self.fs[I.F_T])
+        self._n_origin = self.nsteps
         self._allocate()
 
     def _allocate(self) -> None:
@@ -457,6 +460,9 @@ class RipeningDynamics(MolecularDynamics):
             self.nl.n_pairs = int(self.nl.offsets[-1])
             total += steps
             self.nsteps += steps
+            if self.integrator not in I.ADAPTIVE:
+                # t = t0 + n dt exactly, instead of a sum of n rounded increments
+                self.fs[I.F_T] = self._t_origin + (self.nsteps - self._n_origin) * self.dt
             if stop == I.REMOVAL:
                 self._compact(n_removed)
                 if len(self.pos) < self.min_bubbles:
@@ -541,7 +547,8 @@ class RipeningDynamics(MolecularDynamics):
         if len(atoms) != len(self.pos):
             raise RuntimeError("internal error: atoms and state out of step")
         atoms.positions[:] = self.pos
-        radii_from_volumes(self.vol, self.radii, self.dim)
+        if self._ripening:
+            radii_from_volumes(self.vol, self.radii, self.dim)
         atoms.arrays[RADII][:] = self.radii
         atoms.info["time"] = self.get_time()
         atoms.info["step"] = int(self.nsteps)
@@ -739,3 +746,237 @@ class RipeningDynamics(MolecularDynamics):
         dyn._t_frame_last = dyn.get_time()
         dyn._started = True  # the frame we resume from is already in the file
         return dyn
+
+
+class QuasistaticRipening(MolecularDynamics):
+    """Quasistatic ripening (QR, xi -> 0): ripen the radii at a minimum, then FIRE to the next one.
+
+    Each step (of simulated time ``dt``) takes the contacts of the current
+    energy minimum, advances the volumes by one explicit Euler step of the
+    ripening law, removes vanished bubbles (volume conserved), and relaxes
+    the positions with FIRE to max |F_i| < ``fmax``. Every stored frame is
+    therefore a minimum. ``dt`` controls the ripening step; results converge
+    as dt -> 0 (docs/model.md shows the check).
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        The foam; relaxed to its nearest minimum before the first step.
+    dt : float
+        Ripening time per step (default 0.1).
+    alpha, b_mf : float
+        Ripening rate and mean-field weight (defaults 0.05, 0.04).
+    fmax : float
+        FIRE force tolerance (default 1e-10).
+    trajectory, logfile, loginterval
+        Frames and log lines every ``loginterval`` ripening steps.
+    properties : sequence of str
+        Per-frame properties, as for :class:`RipeningDynamics`.
+    """
+
+    def __init__(
+        self,
+        atoms: Atoms,
+        dt: float = 0.1,
+        alpha: float = 0.05,
+        b_mf: float = 0.04,
+        fmax: float = 1e-10,
+        trajectory: str | os.PathLike | None = None,
+        logfile: IO | str | None = None,
+        loginterval: int = 1,
+        properties: tuple[str, ...] = DEFAULT_FRAME_PROPERTIES,
+        min_bubbles: int | None = None,
+        append_trajectory: bool = False,
+        fire_steps: int = 10_000_000,
+    ):
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt={dt!r}: the ripening step must be finite and > 0")
+        if not (np.isfinite(alpha) and alpha >= 0):
+            raise ValueError(f"alpha={alpha!r}: must be finite and >= 0")
+        if not (np.isfinite(b_mf) and 0 <= b_mf < 1):
+            raise ValueError(f"b_mf={b_mf!r}: must lie in [0, 1)")
+        if not (np.isfinite(fmax) and fmax > 0):
+            raise ValueError(f"fmax={fmax!r}: must be finite and > 0")
+        if not isinstance(atoms.calc, BubbleCalculator):
+            atoms.calc = BubbleCalculator()
+        self.calc = atoms.calc
+        MolecularDynamics.__init__(self, atoms, timestep=dt, trajectory=None, logfile=None, loginterval=loginterval)
+        self.alpha, self.b_mf, self.fmax = float(alpha), float(b_mf), float(fmax)
+        self.properties = tuple(properties)
+        self.fire_steps = int(fire_steps)
+        self.time = float(atoms.info.get("time", 0.0))
+        self.nsteps = int(atoms.info.get("step", 0))
+        self.box = box_of(atoms)
+        self.dim = self.box.dim
+        self.min_bubbles = self.dim + 2 if min_bubbles is None else int(min_bubbles)
+        self.removals: list[tuple[float, int, float]] = []
+        self.stop_reason: str | None = None
+        self.fire_steps_total = 0
+        vol = atoms.info.pop("volumes", None)
+        radii = atoms.arrays[RADII]
+        self.vol = np.array(vol, dtype=float) if vol is not None and len(vol) == len(atoms) else np.empty(len(atoms))
+        if vol is None or len(vol) != len(atoms):
+            volumes_from_radii(np.asarray(radii, dtype=float), self.vol, self.dim)
+        self._writer = None
+        if trajectory is not None:
+            path = Path(trajectory)
+            mode = "a" if append_trajectory and path.exists() and path.stat().st_size > 0 else "w"
+            self._writer = FoamTrajectoryWriter(path, mode)
+            self.attach(self._write_frame, interval=loginterval)
+        if logfile is not None:
+            self._log_target = logfile
+            self.attach(self._log, interval=loginterval)
+        self._relax()
+
+    def get_time(self) -> float:
+        return self.time
+
+    @property
+    def terminated(self) -> bool:
+        return self.stop_reason is not None
+
+    def todict(self) -> dict:
+        return {
+            "type": "quasistatic-ripening",
+            "dt": self.dt,
+            "alpha": self.alpha,
+            "b_mf": self.b_mf,
+            "fmax": self.fmax,
+        }
+
+    def _relax(self) -> None:
+        from .optimize import FIRE
+
+        opt = FIRE(self.atoms)
+        opt.run(fmax=self.fmax, steps=self.fire_steps)
+        self.fire_steps_total += opt.nsteps
+        self.last_fire = opt
+
+    def step(self) -> None:
+        if self.terminated:
+            return
+        atoms = self.atoms
+        st = self.calc.state(atoms)
+        nl = self.calc.nl
+        n = st.n
+        forces = np.zeros((n, 3))
+        pair = np.zeros(n)
+        status = np.full(2, -1, dtype=np.int64)
+        radii = st.radii.copy()
+        kernels.forces_flux(
+            st.positions,
+            radii,
+            st.box.H,
+            st.box.Hinv,
+            st.box.ortho,
+            self.dim,
+            nl.offsets,
+            nl.partners,
+            float(self.calc.parameters["epsilon"]),
+            forces,
+            pair,
+            status,
+        )
+        raise_if_coincident(status, st.positions)
+        dv = np.zeros(n)
+        apply_rate_law(pair, radii, float(radii.mean()), self.alpha, self.b_mf, dv)
+        self.vol += self.dt * dv
+        self.time += self.dt
+        if np.any(self.vol <= 0.0):
+            removed = np.zeros(n, dtype=np.int64)
+            remove_vanished(self.vol, st.positions, radii, st.box.H, st.box.Hinv, st.box.ortho, removed, 0)
+            gone = np.flatnonzero(self.vol <= 0.0)
+            tags = atoms.get_tags()
+            for k in gone:
+                self.removals.append((self.time, int(tags[k]), float(radii[k])))
+            keep = self.vol > 0.0
+            del atoms[gone.tolist()]
+            self.vol = self.vol[keep]
+        new_radii = np.empty(len(self.vol))
+        _, top1, top2 = radii_from_volumes(self.vol, new_radii, self.dim)
+        atoms.arrays[RADII][:] = new_radii
+        atoms.info["time"] = self.time
+        if len(atoms) < self.min_bubbles:
+            self.stop_reason = "too_few"
+            return
+        if top1 + top2 >= self.box.min_height / 2:
+            self.stop_reason = "spanning"
+            return
+        self._relax()
+
+    def irun(self, steps: int = 50):
+        self.max_steps = self.nsteps + steps
+        if self.nsteps == 0 or not getattr(self, "_started", False):
+            self._started = True
+            self.call_observers()
+        yield self.terminated
+        while self.nsteps < self.max_steps and not self.terminated:
+            self.step()
+            if self.terminated:
+                break
+            self.nsteps += 1
+            self.atoms.info["step"] = self.nsteps
+            self.call_observers()
+            yield False
+
+    def run(self, steps: int = 50) -> bool:
+        for _ in self.irun(steps):
+            pass
+        return not self.terminated
+
+    def run_until(self, t_end: float) -> bool:
+        return self.run(max(int(round((t_end - self.time) / self.dt)), 0))
+
+    def scramble(self, seed: int | None = None) -> None:
+        """Random positions (radii, ids kept), then FIRE to the first minimum: the QR mechanical perturbation."""
+        self.atoms.positions = random_positions(self.atoms, np.random.default_rng(seed))
+        self._relax()
+
+    def _write_frame(self) -> None:
+        atoms = self.atoms
+        from ase.calculators.singlepoint import SinglePointCalculator
+
+        res = {"energy": atoms.get_potential_energy()}
+        for prop, getter in (
+            ("energies", atoms.get_potential_energies),
+            ("stresses", atoms.get_stresses),
+            ("stress", atoms.get_stress),
+            ("forces", atoms.get_forces),
+        ):
+            if prop in self.properties:
+                res[prop] = getter()
+        saved = atoms.calc
+        atoms.info["volumes"] = self.vol.copy()
+        atoms.info["dynamics"] = self.todict()
+        atoms.info["time"] = self.time
+        atoms.info["step"] = self.nsteps
+        atoms.info["removed"] = [list(r) for r in self.removals]
+        atoms.calc = SinglePointCalculator(atoms, **res)
+        try:
+            self._writer.write(atoms)
+        finally:
+            atoms.calc = saved
+            for key in ("volumes", "dynamics", "removed"):
+                atoms.info.pop(key, None)
+
+    def _log(self) -> None:
+        atoms = self.atoms
+        n = len(atoms)
+        z = self.calc.get_coordination(atoms)
+        line = (
+            f"{self.time:12.4f} {self.nsteps:8d} {n:6d} {atoms.get_potential_energy() / n:14.6e} "
+            f"{atoms.arrays[RADII].mean():9.5f} {z.mean():7.3f} {self.last_fire.nsteps:8d}\n"
+        )
+        if self._log_target == "-":
+            print(line, end="")
+        elif hasattr(self._log_target, "write"):
+            self._log_target.write(line)
+        else:
+            with open(self._log_target, "a") as fh:
+                fh.write(line)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+        super().close()

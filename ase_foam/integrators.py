@@ -36,11 +36,14 @@ positive definite unless the landscape has a negative curvature
 |lambda_min| > 1/c; then the step is too long to resolve that instability and
 the loop stops with a clear reason.
 
-Divergence detection (explicit fixed-step methods): the step stops when the
+Divergence detection (explicit fixed-step methods): the loop stops when the
 energy or a position turns non-finite, when a bubble moves more than
-``max_disp`` mean radii in one step, or when consecutive steps point in
-opposite directions while growing for ``osc_limit`` steps in a row, the
-signature of a mode with |1 - dt lambda / xi| > 1.
+``max_disp`` mean radii in one step, when consecutive steps point in
+opposite directions while growing for ``osc_limit`` steps in a row (a mode
+with stability factor R(z) < -1, Euler's way of failing), or when the steps
+freeze at a non-zero force for 100 steps (R(z) > 1, the way Heun and RK4
+fail: the growing mode is caught by the contact nonlinearity in a *spurious
+steady state* that is not a solution of the equations at all).
 """
 
 from __future__ import annotations
@@ -80,11 +83,12 @@ STOP_REASONS = {
 P_XI, P_ALPHA, P_BMF, P_EPS, P_RIPEN, P_RTOL, P_MAXDISP, P_OSC, P_CGTOL, P_CGMAX, P_HALFH, P_DTMIN = range(12)
 N_PRM = 12
 # indices into the float state ``fs``
-F_T, F_DT, F_ENERGY, F_TSTOP, F_MEANA = range(5)
-N_FS = 5
+F_T, F_DT, F_ENERGY, F_TSTOP, F_MEANA, F_KSTALL = range(6)
+N_FS = 6
 # indices into the integer counters ``cnt``
-C_EVALS, C_BUILDS, C_ACCEPTED, C_REJECTED, C_OSC, C_CGITER, C_HAVEK1, C_MINN = range(8)
-N_CNT = 8
+C_EVALS, C_BUILDS, C_ACCEPTED, C_REJECTED, C_OSC, C_CGITER, C_HAVEK1, C_MINN, C_STALL = range(9)
+N_CNT = 9
+STALL_STEPS = 100  # consecutive frozen steps (with undiminished force) that reveal a spurious steady state
 
 GAMMA_ROS2 = 1.0 + 1.0 / math.sqrt(2.0)
 
@@ -150,7 +154,8 @@ def _rhs(
     Radii are derived from ``vol`` unless ``radii_valid`` (then ``radii`` and
     ``fs[F_MEANA]`` already describe this state).
     """
-    if radii_valid:
+    if radii_valid or prm[P_RIPEN] == 0.0:
+        # without ripening the radii are fixed and exact (no V -> a round trip)
         mean_a = fs[F_MEANA]
     else:
         mean_a, _, _ = radii_from_volumes(vol, radii, dim)
@@ -507,6 +512,7 @@ def advance(
             stop = DIVERGED
             break
         if explicit_fixed:
+            # (1) a mode with R(z) < -1 flips sign and grows from step to step
             if dot < -0.5 * math.sqrt(dn2 * dp2) and dn2 > dp2:
                 cnt[C_OSC] += 1
                 if cnt[C_OSC] >= prm[P_OSC]:
@@ -514,6 +520,23 @@ def advance(
                     break
             else:
                 cnt[C_OSC] = 0
+            # (2) a mode with R(z) > 1 grows monotonically until the nonlinearity
+            # traps it in a spurious steady state: the step vanishes although the
+            # force does not. A true solution moves by ~ h k1 per step.
+            k2 = 0.0
+            for i in range(n):
+                k2 += kp[0, i, 0] ** 2 + kp[0, i, 1] ** 2 + kp[0, i, 2] ** 2
+            if k2 > 0.0 and dn2 < 1e-4 * h * h * k2:
+                if cnt[C_STALL] == 0:
+                    fs[F_KSTALL] = k2
+                cnt[C_STALL] += 1
+                if cnt[C_STALL] >= STALL_STEPS:
+                    if k2 >= 0.25 * fs[F_KSTALL]:
+                        stop = DIVERGED
+                        break
+                    cnt[C_STALL] = 0
+            else:
+                cnt[C_STALL] = 0
         pos[:, :] = ypos
         vol[:] = yvol
         if clipped:
@@ -541,12 +564,13 @@ def advance(
             cnt[C_HAVEK1] = 0
             stop = REMOVAL
             break
-        mean_a, top1, top2 = radii_from_volumes(vol, radii, dim)
-        fs[F_MEANA] = mean_a
+        if prm[P_RIPEN] > 0.0:
+            mean_a, top1, top2 = radii_from_volumes(vol, radii, dim)
+            fs[F_MEANA] = mean_a
+            if top1 + top2 >= prm[P_HALFH]:
+                stop = SPANNING
+                break
         radii_valid = True
-        if top1 + top2 >= prm[P_HALFH]:
-            stop = SPANNING
-            break
     if cnt[C_HAVEK1] == 0 and stop != COINCIDENT and stop != DIVERGED and stop != REMOVAL:
         # leave f(y) and the energy of the final state for the caller (and the next step)
         fs[F_ENERGY], offsets, partners = _rhs(

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 from .neighbors import min_image
@@ -47,7 +48,7 @@ def radii_from_volumes(vol, radii, dim):
     for i in range(n):
         v = vol[i]
         if v > 0.0:
-            a = math.cbrt(v * c3) if dim == 3 else math.sqrt(v / math.pi)
+            a = np.cbrt(v * c3) if dim == 3 else math.sqrt(v / math.pi)
             total += a
             live += 1
         else:
