@@ -1,0 +1,77 @@
+"""One-call plots of the analysis results (log axes as the paper, fits drawn over their ranges)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _ax(ax):
+    if ax is None:
+        import matplotlib.pyplot as plt
+
+        _, ax = plt.subplots(figsize=(4.8, 3.6))
+    return ax
+
+
+def eye_guide(ax, fit, label: str | None = None, color="k", offset: float = 1.6, **kwargs):
+    """Draw a fitted power law over its fitted range, shifted up by ``offset`` for legibility."""
+    x = np.logspace(np.log10(fit.xrange[0]), np.log10(fit.xrange[1]), 20)
+    ax.plot(x, offset * fit(x), ls="--", color=color, lw=1.0, label=label, **kwargs)
+    xm = np.sqrt(fit.xrange[0] * fit.xrange[1])
+    ax.annotate(f"{fit.exponent:.2f}", (xm, offset * 1.3 * fit(xm)), fontsize=8, color=color, ha="center")
+
+
+def plot_msd(msd, ax=None, fit: bool = True, label: str | None = None, color=None, stress: bool | None = None):
+    """Strain or stress MSD versus lag time, with its seed error band and power-law fit."""
+    from .msd import StressMSD
+
+    ax = _ax(ax)
+    r = msd.results
+    line = ax.loglog(r.lagtimes, r.msd, "-", color=color, label=label)[0]
+    if np.any(r.msd_sem > 0):
+        ax.fill_between(r.lagtimes, r.msd - r.msd_sem, r.msd + r.msd_sem, color=line.get_color(), alpha=0.2, lw=0)
+    if fit and len(r.lagtimes) > 3:
+        try:
+            eye_guide(ax, msd.fit(), color=line.get_color())
+        except ValueError:
+            pass
+    is_stress = isinstance(msd, StressMSD) if stress is None else stress
+    ax.set_xlabel(r"lag time $\tau$")
+    ax.set_ylabel(r"$\langle\Delta\sigma^2(\tau)\rangle$" if is_stress else r"$\langle\Delta r^2(\tau)\rangle$")
+    return ax
+
+
+def plot_path(path, ax=None, stress: bool = False, fit: bool = True, label: str | None = None, color=None):
+    """High-dimensional MSD: Delta R^2 (or Delta sigma^2) versus contour length Delta s."""
+    ax = _ax(ax)
+    r = path.results
+    y = r.dsigma2 if stress else r.dR2
+    line = ax.loglog(r.ds, y, "o-", ms=3, color=color, label=label)[0]
+    if fit and len(r.ds) > 3:
+        try:
+            f = path.fit(stress=stress)
+            eye_guide(ax, f, color=line.get_color())
+        except ValueError:
+            pass
+    ax.set_xlabel(r"contour length $\Delta s$")
+    ax.set_ylabel(r"$\langle\Delta\sigma^2\rangle$" if stress else r"$\Delta R^2$")
+    return ax
+
+
+def plot_modulus(omega, G_abs, ax=None, label: str | None = None, color=None):
+    ax = _ax(ax)
+    ax.loglog(omega, G_abs, "-", color=color, label=label)
+    ax.set_xlabel(r"$\omega$")
+    ax.set_ylabel(r"$|G^*(\omega)|$")
+    return ax
+
+
+def plot_drops(drops, ax=None, label: str | None = None, color=None):
+    """Histogram of relative energy drops on log axes."""
+    ax = _ax(ax)
+    r = drops.results
+    if len(r.bins):
+        ax.loglog(r.bins, r.density, "o-", ms=3, color=color, label=label)
+    ax.set_xlabel(r"$-\Delta U(\Delta t)/U(t)$")
+    ax.set_ylabel("probability density")
+    return ax
