@@ -42,6 +42,7 @@ from . import kernels
 from .calculator import BubbleCalculator, foam_state, raise_if_coincident
 from .geometry import RADII, FoamInputError, box_of
 from .io import FoamTrajectoryError, FoamTrajectoryWriter, count_frames, read
+from .neighbors import VerletList
 from .protocols import random_positions
 from .ripening import apply_rate_law, radii_from_volumes, remove_vanished, volumes_from_radii
 from .stability import REAL_STABILITY_EXTENT, lambda_max
@@ -114,6 +115,9 @@ class RipeningDynamics(MolecularDynamics):
     max_disp : float
         A step moving a bubble by more than this many mean radii counts as
         divergence (default 0.5).
+    skin : float
+        Verlet buffer of the dynamics' own neighbour list, in mean radii
+        (default 0.1; speed only).
     append_trajectory : bool
         Append to an existing trajectory instead of overwriting it.
     """
@@ -138,6 +142,7 @@ class RipeningDynamics(MolecularDynamics):
         max_disp: float = 0.5,
         append_trajectory: bool = False,
         seed: int | None = None,
+        skin: float = 0.1,
     ):
         self._validate(xi, alpha, b_mf, dt, integrator, rtol, stability, max_disp, frame_dt, loginterval, properties)
         self.xi = float(xi)
@@ -159,6 +164,8 @@ class RipeningDynamics(MolecularDynamics):
         if not isinstance(atoms.calc, BubbleCalculator):
             atoms.calc = BubbleCalculator()
         self.calc: BubbleCalculator = atoms.calc
+        # a private, thin-skinned list: ripening moves bubbles slowly
+        self.nl = VerletList(skin, self.calc.parameters["cell_size"])
         MolecularDynamics.__init__(
             self, atoms, timestep=dt, trajectory=None, logfile=None, loginterval=self.loginterval
         )
@@ -266,7 +273,7 @@ class RipeningDynamics(MolecularDynamics):
         self.removed = np.zeros(256, dtype=np.int64)
         self.status = np.full(2, -1, dtype=np.int64)
         self.cnt[I.C_HAVEK1] = 0
-        self.nl = self.calc.nl
+        self.fs[I.F_MEANA] = float(self.radii.mean()) if n else 0.0
         self.nl.build(self.pos, self.radii, self.box)
         self.n_rebuilds += 1
 
@@ -321,6 +328,7 @@ class RipeningDynamics(MolecularDynamics):
             "properties": list(self.properties),
             "max_disp": self.max_disp,
             "min_bubbles": self.min_bubbles,
+            "skin": self.nl.skin,
         }
 
     # ------------------------------------------------------- stability
@@ -736,6 +744,7 @@ class RipeningDynamics(MolecularDynamics):
             )
         }
         kwargs["properties"] = tuple(params["properties"])
+        kwargs["skin"] = params.get("skin", 0.1)
         kwargs.update(stability="ignore", trajectory=path, append_trajectory=True)
         kwargs.update(overrides)
         atoms.calc = BubbleCalculator(epsilon=params.get("epsilon", 1.0))
@@ -866,6 +875,7 @@ class QuasistaticRipening(MolecularDynamics):
         kernels.forces_flux(
             st.positions,
             radii,
+            1.0 / radii,
             st.box.H,
             st.box.Hinv,
             st.box.ortho,

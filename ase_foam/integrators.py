@@ -54,7 +54,7 @@ import numpy as np
 from numba import njit
 
 from . import kernels
-from .neighbors import refresh
+from .neighbors import max_pair_excursion, rebuild, refresh
 from .ripening import apply_rate_law, radii_from_volumes, remove_vanished
 
 EULER, HEUN, RK4, BS23, ROS1, ROS2 = 0, 1, 2, 3, 4, 5
@@ -168,7 +168,9 @@ def _rhs(
     cnt[C_EVALS] += 1
     eps = prm[P_EPS]
     if prm[P_RIPEN] > 0.0:
-        energy = kernels.forces_flux(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, kp, kv, status)
+        inv = np.empty(pos.shape[0])
+        kernels.inverse_radii(radii, inv)
+        energy = kernels.forces_flux(pos, radii, inv, H, Hinv, ortho, dim, offsets, partners, eps, kp, kv, status)
         apply_rate_law(kv, radii, mean_a, prm[P_ALPHA], prm[P_BMF], kv)
     else:
         energy = kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, kp, status)
@@ -246,6 +248,208 @@ def _block_jacobi(ci, cj, K, m, c, n, Dinv):
 
 
 @njit(cache=True)
+def _euler_loop(
+    pos,
+    vol,
+    radii,
+    H,
+    Hinv,
+    ortho,
+    dim,
+    prm,
+    skin,
+    cell_size,
+    ref_pos,
+    ref_rad,
+    r_buffer,
+    offsets,
+    partners,
+    fs,
+    cnt,
+    kp0,
+    kv0,
+    rad_before,
+    dprev,
+    removed,
+    status,
+    max_steps,
+):
+    """Explicit Euler, fused: one pass over the list (forces and fluxes) and one over the bubbles per step.
+
+    The bubble pass applies the rate law, moves the bubbles, updates volumes
+    and radii, accumulates the divergence diagnostics and the Verlet-buffer
+    excursion of the new state, so no other O(N) sweep is needed. Same
+    arithmetic as the generic path; ``kv0`` holds the *pair* flux here.
+    """
+    n = pos.shape[0]
+    xi = prm[P_XI]
+    h = fs[F_DT]
+    eps = prm[P_EPS]
+    ripen = prm[P_RIPEN] > 0.0
+    alpha = prm[P_ALPHA]
+    b_mf = prm[P_BMF]
+    c3 = 3.0 / (4.0 * math.pi)
+    max_disp = prm[P_MAXDISP]
+    steps = 0
+    stop = RUNNING
+    n_removed = 0
+    if ripen:
+        # radii and <a> from the volumes at every entry: the caller may have
+        # changed volumes (a removal redistributes them) since the last call
+        mean_a, _, _ = radii_from_volumes(vol, radii, dim)
+        fs[F_MEANA] = mean_a
+    inv_a = np.empty(n)
+    kernels.inverse_radii(radii, inv_a)
+    excursion = max_pair_excursion(pos, radii, ref_pos, ref_rad)
+    while True:
+        if cnt[C_HAVEK1] == 0:
+            if excursion > r_buffer[0]:
+                offsets, partners, _ = rebuild(
+                    pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, partners
+                )
+                cnt[C_BUILDS] += 1
+            cnt[C_EVALS] += 1
+            if ripen:
+                fs[F_ENERGY] = kernels.forces_flux(
+                    pos, radii, inv_a, H, Hinv, ortho, dim, offsets, partners, eps, kp0, kv0, status, 1.0 / xi
+                )
+            else:
+                fs[F_ENERGY] = (
+                    kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps / xi, kp0, status) * xi
+                )
+                kv0[:] = 0.0
+            cnt[C_HAVEK1] = 1
+            if status[0] >= 0:
+                stop = COINCIDENT
+                break
+            if not math.isfinite(fs[F_ENERGY]):
+                stop = DIVERGED
+                break
+        if steps >= max_steps:
+            break
+        mean_a = fs[F_MEANA]
+        inv_mean = 1.0 / mean_a if mean_a > 0.0 else 0.0
+        dot = 0.0
+        dn2 = 0.0
+        dp2 = 0.0
+        k2 = 0.0
+        max_d2 = 0.0
+        sum_a = 0.0
+        live = 0
+        top1 = 0.0
+        top2 = 0.0
+        e1 = -np.inf
+        e2 = -np.inf
+        vanished = False
+        for i in range(n):
+            kx = kp0[i, 0]
+            ky = kp0[i, 1]
+            kz = kp0[i, 2]
+            dx = h * kx
+            dy = h * ky
+            dz = h * kz
+            dot += dx * dprev[i, 0] + dy * dprev[i, 1] + dz * dprev[i, 2]
+            d2 = dx * dx + dy * dy + dz * dz
+            dn2 += d2
+            dp2 += dprev[i, 0] ** 2 + dprev[i, 1] ** 2 + dprev[i, 2] ** 2
+            k2 += kx * kx + ky * ky + kz * kz
+            if d2 > max_d2:
+                max_d2 = d2
+            dprev[i, 0] = dx
+            dprev[i, 1] = dy
+            dprev[i, 2] = dz
+            pos[i, 0] += dx
+            pos[i, 1] += dy
+            pos[i, 2] += dz
+            a = radii[i]
+            rad_before[i] = a
+            if ripen and a > 0.0:
+                dv = -alpha * (kv0[i] + b_mf * (1.0 - a * inv_mean))
+                v = vol[i] + h * dv
+                vol[i] = v
+                if v > 0.0:
+                    a = np.cbrt(v * c3) if dim == 3 else math.sqrt(v / math.pi)
+                    inv_a[i] = 1.0 / a
+                else:
+                    a = 0.0
+                    inv_a[i] = 0.0
+                    vanished = True
+                radii[i] = a
+            if a > 0.0:
+                sum_a += a
+                live += 1
+            if a > top1:
+                top2 = top1
+                top1 = a
+            elif a > top2:
+                top2 = a
+            ex = pos[i, 0] - ref_pos[i, 0]
+            ey = pos[i, 1] - ref_pos[i, 1]
+            ez = pos[i, 2] - ref_pos[i, 2]
+            e = math.sqrt(ex * ex + ey * ey + ez * ez) + (a - ref_rad[i])
+            if e > e1:
+                e2 = e1
+                e1 = e
+            elif e > e2:
+                e2 = e
+        excursion = e1 + e2 if n > 1 else -np.inf
+        if not (excursion == excursion):
+            excursion = np.inf
+        fs[F_T] += h
+        steps += 1
+        cnt[C_ACCEPTED] += 1
+        cnt[C_HAVEK1] = 0
+        if live > 0:
+            fs[F_MEANA] = sum_a / live
+        if not math.isfinite(max_d2) or math.sqrt(max_d2) > max_disp * mean_a:
+            stop = DIVERGED
+            break
+        if dot < -0.5 * math.sqrt(dn2 * dp2) and dn2 > dp2:
+            cnt[C_OSC] += 1
+            if cnt[C_OSC] >= prm[P_OSC]:
+                stop = DIVERGED
+                break
+        else:
+            cnt[C_OSC] = 0
+        if k2 > 0.0 and dn2 < 1e-4 * h * h * k2:
+            if cnt[C_STALL] == 0:
+                fs[F_KSTALL] = k2
+            cnt[C_STALL] += 1
+            if cnt[C_STALL] >= STALL_STEPS:
+                if k2 >= 0.25 * fs[F_KSTALL]:
+                    stop = DIVERGED
+                    break
+                cnt[C_STALL] = 0
+        else:
+            cnt[C_STALL] = 0
+        if vanished:
+            n_removed = remove_vanished(vol, pos, rad_before, H, Hinv, ortho, removed, n_removed)
+            stop = REMOVAL
+            break
+        if ripen and top1 + top2 >= prm[P_HALFH]:
+            stop = SPANNING
+            break
+    if cnt[C_HAVEK1] == 0 and stop != COINCIDENT and stop != DIVERGED and stop != REMOVAL:
+        if excursion > r_buffer[0]:
+            offsets, partners, _ = rebuild(
+                pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, partners
+            )
+            cnt[C_BUILDS] += 1
+        cnt[C_EVALS] += 1
+        if ripen:
+            fs[F_ENERGY] = kernels.forces_flux(
+                pos, radii, inv_a, H, Hinv, ortho, dim, offsets, partners, eps, kp0, kv0, status, 1.0 / xi
+            )
+        else:
+            fs[F_ENERGY] = (
+                kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps / xi, kp0, status) * xi
+            )
+            kv0[:] = 0.0
+        cnt[C_HAVEK1] = 1
+    return steps, stop, offsets, partners, n_removed
+
+
+@njit(cache=True)
 def advance(
     method,
     A,
@@ -284,6 +488,33 @@ def advance(
     ``cnt[C_HAVEK1] == 1``, ``kp[0]``/``kv[0]`` hold f(y) and ``fs[F_ENERGY]``
     the energy of the final state.
     """
+    if method == EULER:
+        return _euler_loop(
+            pos,
+            vol,
+            radii,
+            H,
+            Hinv,
+            ortho,
+            dim,
+            prm,
+            skin,
+            cell_size,
+            ref_pos,
+            ref_rad,
+            r_buffer,
+            offsets,
+            partners,
+            fs,
+            cnt,
+            kp[0],
+            kv[0],
+            rad_before,
+            dprev,
+            removed,
+            status,
+            max_steps,
+        )
     n = pos.shape[0]
     S = A.shape[0]
     steps = 0

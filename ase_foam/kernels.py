@@ -172,8 +172,8 @@ def pair_properties(
 
 
 @njit(cache=True, inline="always")
-def overlap_area(r2, ai, aj, dim):
-    """Contact area A_ij of two overlapping bubbles (chord length in 2D).
+def overlap_area(r2, inv_r2, ai, aj, dim):
+    """Contact area A_ij of two overlapping bubbles (chord length in 2D); ``inv_r2`` = 1/r^2.
 
     3D: area pi h^2 of the circle in which the spheres intersect; 2D: chord 2h.
     Once the lens reaches the equator of the smaller bubble (r^2 <= a_big^2 -
@@ -188,7 +188,7 @@ def overlap_area(r2, ai, aj, dim):
             return math.pi * small * small
         return 2.0 * small
     q = r2 + ai * ai - aj * aj
-    h2 = ai * ai - q * q / (4.0 * r2)
+    h2 = ai * ai - 0.25 * q * q * inv_r2
     if h2 < 0.0:
         h2 = 0.0
     if dim == 3:
@@ -197,13 +197,24 @@ def overlap_area(r2, ai, aj, dim):
 
 
 @njit(cache=True)
-def forces_flux(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, status):
+def inverse_radii(radii, out):
+    """out[i] = 1/a_i (0 for a vanished bubble), so pair loops need no division per contact."""
+    for i in range(radii.shape[0]):
+        out[i] = 1.0 / radii[i] if radii[i] > 0.0 else 0.0
+
+
+@njit(cache=True)
+def forces_flux(
+    pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, status, force_scale=1.0
+):
     """Energy, forces and the nearest-neighbour ripening flux in one pass.
 
     ``flux[i]`` receives sum_j (1/a_i - 1/a_j) A_ij over contacts, the bracketed
     pair term of the paper's eq. (mass-flux); the caller multiplies by -alpha
     and adds the mean-field term. Antisymmetric by construction, so it sums to
-    zero to round-off.
+    zero to round-off. ``forces`` receive ``force_scale`` F (1/xi gives the
+    velocities of the overdamped dynamics without another pass). One division
+    and one square root per contact.
     """
     n = pos.shape[0]
     forces[:, :] = 0.0
@@ -214,7 +225,7 @@ def forces_flux(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, forces,
         if ai <= 0.0:
             continue
         xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
-        inv_ai = 1.0 / ai
+        inv_ai = inv_radii[i]
         fxi = 0.0
         fyi = 0.0
         fzi = 0.0
@@ -228,15 +239,22 @@ def forces_flux(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, forces,
             if r2 < s * s:
                 if aj <= 0.0:
                     continue  # a bubble that vanished within a multi-stage step
-                q = (inv_ai - 1.0 / aj) * overlap_area(r2, ai, aj, dim)
-                qi += q
-                flux[j] -= q
                 if r2 == 0.0:
+                    q = (inv_ai - inv_radii[j]) * overlap_area(r2, 0.0, ai, aj, dim)
+                    qi += q
+                    flux[j] -= q
                     status[0] = i
                     status[1] = j
                     continue
-                e, g = _contact(r2, s, eps)
-                energy += e
+                r = math.sqrt(r2)
+                inv_sr = 1.0 / (s * r)
+                inv_r = s * inv_sr
+                ov = (s - r) * (r * inv_sr)
+                energy += 0.5 * eps * ov * ov
+                q = (inv_ai - inv_radii[j]) * overlap_area(r2, inv_r * inv_r, ai, aj, dim)
+                qi += q
+                flux[j] -= q
+                g = eps * ov * inv_sr * force_scale
                 fx = g * dx
                 fy = g * dy
                 fz = g * dz

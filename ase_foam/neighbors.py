@@ -266,7 +266,9 @@ class VerletList:
     skin : float
         Verlet buffer ``r_buffer`` as a fraction of the mean radius at each
         build (dimensionless, default 0.3). Larger skins mean fewer rebuilds but
-        more list entries per force call.
+        more list entries per force call: 0.3 suits FIRE from random starts
+        (large moves), 0.1 the slow ripening dynamics, where most rebuilds come
+        from bubble removals anyway (docs/benchmarks.md).
     cell_size : float or None
         Cell side ``l_c`` in length units. None uses 3 mean radii: the paper
         suggests about one mean radius, but with the per-bubble search range

@@ -1,0 +1,252 @@
+"""End-to-end workflows shared by the CLI and the examples: ripen with progress, analyse, the demo."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+from ase import Atoms
+
+from .calculator import BubbleCalculator
+from .dynamics import QuasistaticRipening, RipeningDynamics
+from .io import count_frames, read
+
+
+def progress_bar(total: float, desc: str, enabled: bool = True, unit: str = "t"):
+    from tqdm.auto import tqdm
+
+    return tqdm(
+        total=total,
+        desc=desc,
+        unit=unit,
+        disable=not enabled,
+        dynamic_ncols=True,
+        bar_format="{l_bar}{bar}| t={n:.1f}/{total:.1f} [{elapsed}<{remaining}{postfix}]",
+    )
+
+
+def ripen(
+    atoms: Atoms | None,
+    out: str | os.PathLike,
+    xi: float,
+    t_end: float,
+    resume: bool = False,
+    progress: bool = True,
+    logfile: str | None = None,
+    **dyn_kwargs,
+) -> RipeningDynamics:
+    """Run RipeningDynamics to ``t_end`` writing ``out``; Ctrl-C stops cleanly (the file stays resumable).
+
+    With ``resume=True`` and an existing ``out`` the run continues from its
+    last good frame.
+    """
+    out = Path(out)
+    if resume and out.exists() and count_frames(out) > 0:
+        dyn = RipeningDynamics.resume(out, logfile=logfile)
+    else:
+        if atoms is None:
+            raise ValueError("no starting foam: pass atoms, or resume=True with an existing trajectory")
+        if atoms.calc is None:
+            atoms.calc = BubbleCalculator()
+        dyn = RipeningDynamics(atoms, xi=xi, trajectory=out, logfile=logfile, **dyn_kwargs)
+    t0 = dyn.get_time()
+    bar = progress_bar(t_end, f"ripen xi={dyn.xi:g} {dyn.integrator}", progress)
+    bar.update(t0)
+    wall0, steps0 = time.perf_counter(), dyn.nsteps
+    try:
+        t = t0
+        while t < t_end - 1e-12 and not dyn.terminated:
+            t_next = min(t_end, (math.floor(t / dyn.frame_dt + 1e-9) + 1) * dyn.frame_dt)
+            dyn.run_until(t_next)
+            bar.update(dyn.get_time() - t)
+            t = dyn.get_time()
+            rate = (dyn.nsteps - steps0) / max(time.perf_counter() - wall0, 1e-9)
+            bar.set_postfix_str(f"N={len(dyn.atoms)} steps/s={rate:.3g}")
+    except KeyboardInterrupt:
+        bar.close()
+        dyn.close()
+        print(
+            f"\ninterrupted at t={dyn.get_time():.4g}; {out} holds every frame written so far.\n"
+            f"continue with: ase-foam ripen --resume {out} --t-end {t_end:g}"
+        )
+        raise
+    bar.close()
+    dyn.close()
+    if dyn.stop_reason:
+        print(f"run ended at t={dyn.get_time():.4g}: {dyn.stop_reason}")
+    return dyn
+
+
+def quasistatic(atoms: Atoms, out: str | os.PathLike, t_end: float, dt: float = 0.1, progress: bool = True, **kw):
+    qr = QuasistaticRipening(atoms, dt=dt, trajectory=out, **kw)
+    bar = progress_bar(t_end, "quasistatic ripening", progress)
+    try:
+        while qr.get_time() < t_end - 1e-12 and not qr.terminated:
+            t = qr.get_time()
+            qr.run(1)
+            bar.update(qr.get_time() - t)
+    finally:
+        bar.close()
+        qr.close()
+    return qr
+
+
+def analyse(
+    paths,
+    outdir: str | os.PathLike,
+    t_min: float | None = 180.0,
+    path_step: int = 1,
+    figures: bool = True,
+) -> dict:
+    """Strain/stress MSDs, microrheology, path fractal dimension, energy drops and structure of one or more runs.
+
+    Writes ``results.json`` (numbers: exponents, D_f, beta, drop statistics)
+    and, with ``figures``, ``analysis.png``. ``t_min`` falls back to the
+    first half of the run when the runs are shorter than it.
+    """
+    from .analysis import (
+        Coordination,
+        EnergyDrops,
+        FoamTrajectory,
+        PathMSD,
+        StrainMSD,
+        StressMSD,
+        mason_modulus,
+        rheology_exponent,
+        slope_at,
+    )
+
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    runs = [FoamTrajectory.load(p) for p in paths]
+    t_last = min(r.times[-1] for r in runs)
+    if t_min is not None and t_min >= t_last:
+        t_min = 0.5 * t_last
+    results: dict = {"runs": [str(p) for p in paths], "t_min": t_min, "t_end": float(t_last)}
+    strain = StrainMSD(runs, t_min=t_min).run()
+    results["strain_msd"] = {"lagtimes": strain.results.lagtimes.tolist(), "msd": strain.results.msd.tolist()}
+    have_stress = all(r.stresses is not None for r in runs)
+    stress = StressMSD(runs, t_min=t_min).run() if have_stress else None
+    if len(strain.results.lagtimes) >= 3:
+        f = strain.fit()
+        results["strain_exponent"] = {"a": f.exponent, "r2": f.r2, "range": f.xrange}
+    if stress is not None:
+        results["stress_msd"] = {"lagtimes": stress.results.lagtimes.tolist(), "msd": stress.results.msd.tolist()}
+        if len(stress.results.lagtimes) >= 3:
+            f = stress.fit()
+            results["stress_exponent"] = {"b": f.exponent, "r2": f.r2, "range": f.xrange}
+        if "strain_exponent" in results and "stress_exponent" in results:
+            results["beta"] = rheology_exponent(results["strain_exponent"]["a"], results["stress_exponent"]["b"])
+        omega, G = mason_modulus(strain.results.lagtimes, strain.results.msd, stress.results.msd)
+        results["modulus"] = {"omega": omega.tolist(), "G_abs": G.tolist()}
+        if omega.min() <= 0.02 <= omega.max():
+            results["G_slope_at_0.02"] = slope_at(omega, G, 0.02)
+    path = PathMSD(runs, t_min=t_min).run(step=path_step)
+    results["fractal_dimension"] = path.results.fractal_dimension
+    results["path"] = {"ds": path.results.ds.tolist(), "dR2": path.results.dR2.tolist()}
+    drops = EnergyDrops(runs, delta_t=1.0, t_min=t_min).run()
+    results["energy_drops"] = {
+        "classification": drops.results.classification,
+        "excess_kurtosis": drops.results.excess_kurtosis,
+        "tail_fraction": drops.results.tail_fraction,
+        "max_drop": drops.results.max_drop,
+    }
+    coord = Coordination(runs).run()
+    results["mean_z"] = float(np.mean(np.concatenate(coord.results.mean_z)))
+    results["mean_energy_per_bubble"] = float(np.nanmean(np.concatenate([r.energy / r.n_bubbles for r in runs])))
+    (outdir / "results.json").write_text(json.dumps(results, indent=1, default=float))
+    if figures:
+        report_figure(runs, strain, stress, path, drops, coord, outdir / "analysis.png")
+    return results
+
+
+def report_figure(runs, strain, stress, path, drops, coord, filename) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .analysis import mason_modulus
+    from .plotting import snapshot
+
+    fig, axes = plt.subplots(2, 3, figsize=(13, 8))
+    ax = axes[0, 0]
+    for k, r in enumerate(runs):
+        ax.plot(r.times, r.energy / r.n_bubbles, lw=0.8, label=f"run {k}")
+    ax.set(xlabel="time t", ylabel="U / N", yscale="log", title="energy per bubble")
+    ax = axes[0, 1]
+    strain.plot(ax=ax, label="strain MSD")
+    if stress is not None:
+        ax2 = ax.twinx()
+        stress.plot(ax=ax2, color="C3", label="stress MSD")
+        ax2.set_yscale("log")
+    ax.set_title("strain (blue) and stress (red) MSD", fontsize=10)
+    ax = axes[0, 2]
+    if stress is not None and len(strain.results.lagtimes) > 2:
+        omega, G = mason_modulus(strain.results.lagtimes, strain.results.msd, stress.results.msd)
+        ax.loglog(omega, G, "-", color="k")
+        ax.set(xlabel=r"$\omega$", ylabel=r"$|G^*(\omega)|$", title="microrheology (Mason)")
+    ax = axes[1, 0]
+    path.plot(ax=ax)
+    ax.loglog(
+        path.results.ds, path.results.ds**2 * path.results.dR2[0] / path.results.ds[0] ** 2, ":", color="grey", lw=0.8
+    )
+    df = path.results.fractal_dimension
+    ax.set_title(f"configuration path, D_f = {df:.2f}" if df else "configuration path", fontsize=10)
+    ax = axes[1, 1]
+    drops.plot(ax=ax)
+    ax.set_title(f"energy drops: {drops.results.classification}", fontsize=10)
+    ax = axes[1, 2]
+    last = read(runs[0].source, -1) if runs[0].source else None
+    if last is not None:
+        snapshot(last, ax=ax, color_by="coordination")
+    fig.tight_layout()
+    fig.savefig(filename, dpi=120)
+    plt.close(fig)
+
+
+def demo(
+    outdir: str | os.PathLike = "ase_foam_demo",
+    n: int = 500,
+    xi: float = 0.01,
+    t_end: float = 400.0,
+    seed: int = 1,
+    progress: bool = True,
+) -> dict:
+    """The main job: build and relax a foam, ripen it, analyse it, draw the figures (minutes on a laptop)."""
+    from .protocols import relaxed_foam
+
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    run = outdir / "run.traj"
+    if run.exists() and count_frames(run) > 0:
+        dyn_resume = True
+        atoms = None
+        print(f"resuming {run}")
+    else:
+        dyn_resume = False
+        print(f"building and relaxing a foam of {n} bubbles (phi = 0.75, Weibull radii, seed {seed}) ...")
+        atoms, res = relaxed_foam(n, seed=seed)
+        print(
+            f"  relaxed in {res.steps} FIRE steps ({res.wall_s:.1f} s): U/N = {res.energy_per_bubble:.3e}, <z> = {res.mean_z:.2f}"
+        )
+    ripen(atoms, run, xi=xi, t_end=t_end, resume=dyn_resume, progress=progress)
+    print("analysing ...")
+    results = analyse(run, outdir, t_min=180.0)
+    print(
+        json.dumps(
+            {k: results[k] for k in ("fractal_dimension", "energy_drops", "mean_z") if k in results}, default=float
+        )
+    )
+    if "strain_exponent" in results:
+        print(f"strain MSD exponent a = {results['strain_exponent']['a']:.3f} (paper, low xi: 1.36)")
+    if "stress_exponent" in results:
+        print(f"stress MSD exponent b = {results['stress_exponent']['b']:.3f} (paper, low xi: 0.88)")
+    print(f"figures and numbers in {outdir}/ (analysis.png, results.json)")
+    return results
