@@ -362,9 +362,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="the main job: a small ripening run, its analysis and figures")
     p.add_argument("-o", "--output", default="ase_foam_demo", help="output folder (default ase_foam_demo)")
-    p.add_argument("-n", type=int, default=500, help="bubbles (default 500)")
+    p.add_argument("-n", type=int, default=400, help="bubbles (default 400)")
     p.add_argument("--xi", type=float, default=0.01, help="damping (default 0.01)")
-    p.add_argument("--t-end", type=float, default=400.0, help="simulated time (default 400)")
+    p.add_argument("--t-end", type=float, default=300.0, help="simulated time (default 300)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_demo)

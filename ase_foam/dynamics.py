@@ -26,6 +26,7 @@ radii from the contacts of the current minimum, then FIRE to the next one.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import time
@@ -46,6 +47,8 @@ from .neighbors import VerletList
 from .protocols import random_positions
 from .ripening import apply_rate_law, radii_from_volumes, remove_vanished, volumes_from_radii
 from .stability import REAL_STABILITY_EXTENT, lambda_max
+
+_log = logging.getLogger("ase_foam")
 
 DEFAULT_FRAME_PROPERTIES = ("energy", "energies", "stresses")
 FRAME_PROPERTIES = ("energy", "energies", "forces", "stress", "stresses")
@@ -85,8 +88,11 @@ class RipeningDynamics(MolecularDynamics):
         xi/10 for xi <= 0.01 and 0.001 above.
     integrator : str
         "euler" (the paper's), "heun", "rk4", "bs23" (adaptive, uses
-        ``rtol``), "ros1" or "ros2" (linearly implicit); see
-        :mod:`ase_foam.integrators`.
+        ``rtol``), "ros1" or "ros2" (linearly implicit), see
+        :mod:`ase_foam.integrators`; or "auto": the cheapest method that the
+        speed-accuracy measurements say meets ``rtol`` at this xi
+        (:mod:`ase_foam.autoselect`; the choice and its reason are logged and
+        kept in ``auto_choice``).
     ripening : bool
         Switch ripening off for relaxation-only runs (radii then stay fixed).
     trajectory : str or Path or None
@@ -144,6 +150,15 @@ class RipeningDynamics(MolecularDynamics):
         seed: int | None = None,
         skin: float = 0.1,
     ):
+        self.auto_choice = None
+        if integrator == "auto":
+            from .autoselect import choose_integrator
+
+            self.auto_choice = choose_integrator(xi, len(atoms), rtol)
+            integrator = self.auto_choice.method
+            dt = self.auto_choice.dt if dt is None else dt
+            rtol = self.auto_choice.rtol or rtol
+            _log.info("integrator='auto' chose %s (dt=%s): %s", integrator, dt, self.auto_choice.reason)
         self._validate(xi, alpha, b_mf, dt, integrator, rtol, stability, max_disp, frame_dt, loginterval, properties)
         self.xi = float(xi)
         self.alpha = float(alpha)
@@ -175,6 +190,7 @@ class RipeningDynamics(MolecularDynamics):
         self.n_force_evaluations = 0
         self.n_rebuilds = 0
         self.n_rejected = 0
+        self.n_cg_iterations = 0
         self.wall_time = 0.0
         self._t_frame_last = -np.inf
         self._load_state(atoms)
@@ -214,7 +230,7 @@ class RipeningDynamics(MolecularDynamics):
         if dt is not None and not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt={dt!r}: the time step must be finite and > 0")
         if integrator not in I.METHODS:
-            raise ValueError(f"integrator={integrator!r}: choose one of {sorted(I.METHODS)}")
+            raise ValueError(f"integrator={integrator!r}: choose one of {sorted(I.METHODS)} or 'auto'")
         if not (np.isfinite(rtol) and 0 < rtol < 1):
             raise ValueError(f"rtol={rtol!r}: must lie in (0, 1)")
         if stability not in ("raise", "warn", "ignore"):
@@ -291,7 +307,9 @@ class RipeningDynamics(MolecularDynamics):
         prm[I.P_CGMAX] = 500
         prm[I.P_HALFH] = self.box.min_height / 2.0
         prm[I.P_DTMIN] = 1e-12 * max(self.xi, 1e-3)
+        prm[I.P_DTMAX] = np.inf
         self.prm = prm
+        self._t_cap = -np.inf
         self.tab = I.tableau(self.integrator)
 
     @property
@@ -426,9 +444,19 @@ class RipeningDynamics(MolecularDynamics):
             nxt = min(nxt, self.loginterval - self.nsteps % self.loginterval)
         return max(int(nxt), 1)
 
+    def _update_step_cap(self) -> None:
+        """bs23: cap dt at 0.9 of its stability limit, re-estimated once per frame interval."""
+        if self.integrator not in I.ADAPTIVE or self.get_time() < self._t_cap + self.frame_dt * (1 - 1e-9):
+            return
+        self._t_cap = self.get_time()
+        lam = self.lambda_max()
+        c = REAL_STABILITY_EXTENT[self.integrator]
+        self.prm[I.P_DTMAX] = 0.9 * c * self.xi / lam if lam > 0 else np.inf
+
     def _advance(self, max_steps: int, t_stop: float) -> int:
         """One numba call (repeated across removals); returns steps done."""
         total = 0
+        self._update_step_cap()
         t0 = time.perf_counter()
         while total < max_steps:
             self.fs[I.F_TSTOP] = t_stop
@@ -491,6 +519,8 @@ class RipeningDynamics(MolecularDynamics):
         self.n_force_evaluations += int(self.cnt[I.C_EVALS])
         self.n_rebuilds += int(self.cnt[I.C_BUILDS])
         self.n_rejected += int(self.cnt[I.C_REJECTED])
+        self.n_cg_iterations += int(self.cnt[I.C_CGITER])
+        self.cnt[I.C_CGITER] = 0
         self.cnt[I.C_EVALS] = 0
         self.cnt[I.C_BUILDS] = 0
         self.cnt[I.C_REJECTED] = 0
@@ -676,6 +706,8 @@ class RipeningDynamics(MolecularDynamics):
         self._t_wall_last, self._steps_last = now, self.nsteps
         lines = []
         if not self._log_header_written:
+            if self.auto_choice is not None:
+                lines.append(f"# integrator auto: {self.integrator} ({self.auto_choice.reason})\n")
             lines.append(
                 f"{'time':>12} {'step':>12} {'N':>6} {'U/N':>14} {'<a>':>9} {'<z>':>7} {'De':>9} {'steps/s':>10}\n"
             )

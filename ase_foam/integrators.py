@@ -17,8 +17,11 @@ Methods (``METHODS``), all behind :func:`advance`:
 ``bs23``
     Bogacki-Shampine 3(2) embedded pair with error control (first same as
     last: 3 evaluations per accepted step). The tolerance ``rtol`` applies to
-    displacements in units of the mean radius and to relative volume changes;
-    it picks its own dt, including the stability-limited one.
+    displacements in units of the mean radius and to relative volume changes.
+    An embedded estimate notices an unstable mode only after it has grown to
+    the size of the tolerance (at rtol = 1e-2 that is a fraction of an
+    overlap: the run falls apart), so the step is also capped at 0.9 of the
+    stability limit 2.51 xi / lambda_max, re-estimated every frame.
 ``ros1``
     Linearly implicit (Rosenbrock) Euler for the positions: (I + dt H/xi) dr =
     dt F/xi, one sparse solve per step; ripening explicit. L-stable, so no
@@ -80,8 +83,8 @@ STOP_REASONS = {
 }
 
 # indices into the float parameter array ``prm``
-P_XI, P_ALPHA, P_BMF, P_EPS, P_RIPEN, P_RTOL, P_MAXDISP, P_OSC, P_CGTOL, P_CGMAX, P_HALFH, P_DTMIN = range(12)
-N_PRM = 12
+P_XI, P_ALPHA, P_BMF, P_EPS, P_RIPEN, P_RTOL, P_MAXDISP, P_OSC, P_CGTOL, P_CGMAX, P_HALFH, P_DTMIN, P_DTMAX = range(13)
+N_PRM = 13
 # indices into the float state ``fs``
 F_T, F_DT, F_ENERGY, F_TSTOP, F_MEANA, F_KSTALL = range(6)
 N_FS = 6
@@ -578,6 +581,11 @@ def advance(
             stop = TIME_REACHED
             break
         h = fs[F_DT]
+        if adaptive and h > prm[P_DTMAX]:
+            # an embedded error estimate only sees an unstable mode once it has
+            # grown; capping h at the stability limit keeps it from growing
+            h = prm[P_DTMAX]
+            fs[F_DT] = h
         clipped = False
         if adaptive and fs[F_T] + h >= t_stop:
             h_nominal = h

@@ -143,10 +143,16 @@ def analyse(
             results["stress_exponent"] = {"b": f.exponent, "r2": f.r2, "range": f.xrange}
         if "strain_exponent" in results and "stress_exponent" in results:
             results["beta"] = rheology_exponent(results["strain_exponent"]["a"], results["stress_exponent"]["b"])
-        omega, G = mason_modulus(strain.results.lagtimes, strain.results.msd, stress.results.msd)
-        results["modulus"] = {"omega": omega.tolist(), "G_abs": G.tolist()}
-        if omega.min() <= 0.02 <= omega.max():
-            results["G_slope_at_0.02"] = slope_at(omega, G, 0.02)
+        if len(strain.results.lagtimes) >= 3:
+            omega, G = mason_modulus(strain.results.lagtimes, strain.results.msd, stress.results.msd)
+            results["modulus"] = {"omega": omega.tolist(), "G_abs": G.tolist()}
+            if omega.min() <= 0.02 <= omega.max():
+                results["G_slope_at_0.02"] = slope_at(omega, G, 0.02)
+    if len(strain.results.lagtimes) < 3:
+        results.setdefault("warnings", []).append(
+            f"the window holds too few frames for the statistics cut (tau_max = {strain.results.tau_max:g}): "
+            "no power-law fits; run longer or write frames more often (--frame-dt)"
+        )
     path = PathMSD(runs, t_min=t_min).run(step=path_step)
     results["fractal_dimension"] = path.results.fractal_dimension
     results["path"] = {"ds": path.results.ds.tolist(), "dR2": path.results.dR2.tolist()}
@@ -167,6 +173,7 @@ def analyse(
 
 
 def report_figure(runs, strain, stress, path, drops, coord, filename) -> None:
+    """The analysis at a glance: energy, MSDs, modulus, path geometry, drops, structure, a snapshot."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -175,49 +182,58 @@ def report_figure(runs, strain, stress, path, drops, coord, filename) -> None:
     from .analysis import mason_modulus
     from .plotting import snapshot
 
-    fig, axes = plt.subplots(2, 3, figsize=(13, 8))
+    fig, axes = plt.subplots(2, 4, figsize=(17, 8))
     ax = axes[0, 0]
     for k, r in enumerate(runs):
         ax.plot(r.times, r.energy / r.n_bubbles, lw=0.8, label=f"run {k}")
     ax.set(xlabel="time t", ylabel="U / N", yscale="log", title="energy per bubble")
-    ax = axes[0, 1]
-    strain.plot(ax=ax, label="strain MSD")
+    strain.plot(ax=axes[0, 1], color="C0")
+    axes[0, 1].set_title(f"strain MSD (tau <= tau_max = {strain.results.tau_max:g})", fontsize=10)
     if stress is not None:
-        ax2 = ax.twinx()
-        stress.plot(ax=ax2, color="C3", label="stress MSD")
-        ax2.set_yscale("log")
-    ax.set_title("strain (blue) and stress (red) MSD", fontsize=10)
-    ax = axes[0, 2]
-    if stress is not None and len(strain.results.lagtimes) > 2:
+        stress.plot(ax=axes[0, 2], color="C3")
+        axes[0, 2].set_title("stress MSD (off-diagonal, pooled)", fontsize=10)
+    ax = axes[0, 3]
+    if stress is not None and len(strain.results.lagtimes) > 2 and len(stress.results.lagtimes) > 2:
         omega, G = mason_modulus(strain.results.lagtimes, strain.results.msd, stress.results.msd)
         ax.loglog(omega, G, "-", color="k")
-        ax.set(xlabel=r"$\omega$", ylabel=r"$|G^*(\omega)|$", title="microrheology (Mason)")
+        ax.set(xlabel=r"$\omega$", ylabel=r"$|G^*(\omega)|$")
+    ax.set_title("microrheology (Mason)", fontsize=10)
     ax = axes[1, 0]
     path.plot(ax=ax)
-    ax.loglog(
-        path.results.ds, path.results.ds**2 * path.results.dR2[0] / path.results.ds[0] ** 2, ":", color="grey", lw=0.8
-    )
     df = path.results.fractal_dimension
-    ax.set_title(f"configuration path, D_f = {df:.2f}" if df else "configuration path", fontsize=10)
+    ax.set_title(f"configuration path, $D_f$ = {df:.2f}" if df else "configuration path", fontsize=10)
     ax = axes[1, 1]
     drops.plot(ax=ax)
-    ax.set_title(f"energy drops: {drops.results.classification}", fontsize=10)
+    ax.set_title(
+        f"energy drops: {drops.results.classification} (excess kurtosis {drops.results.excess_kurtosis:.1f})",
+        fontsize=10,
+    )
     ax = axes[1, 2]
+    for k in range(len(runs)):
+        ax.plot(coord.results.time[k], coord.results.z_minus_zc[k], lw=0.8, color="C2")
+    ax.set(xlabel="time t", ylabel=r"$\langle z\rangle - z_c$", title="coordination")
+    ax2 = ax.twinx()
+    for k in range(len(runs)):
+        ax2.plot(coord.results.time[k], coord.results.a2[k], lw=0.8, color="C1")
+    ax2.set_ylabel(r"$\langle a\rangle^2$ (orange)")
+    ax = axes[1, 3]
     last = read(runs[0].source, -1) if runs[0].source else None
     if last is not None:
         snapshot(last, ax=ax, color_by="coordination")
     fig.tight_layout()
-    fig.savefig(filename, dpi=120)
+    fig.savefig(filename, dpi=110)
     plt.close(fig)
 
 
 def demo(
     outdir: str | os.PathLike = "ase_foam_demo",
-    n: int = 500,
+    n: int = 400,
     xi: float = 0.01,
-    t_end: float = 400.0,
+    t_end: float = 300.0,
     seed: int = 1,
     progress: bool = True,
+    frame_dt: float = 0.25,
+    t_min: float = 100.0,
 ) -> dict:
     """The main job: build and relax a foam, ripen it, analyse it, draw the figures (minutes on a laptop)."""
     from .protocols import relaxed_foam
@@ -236,9 +252,10 @@ def demo(
         print(
             f"  relaxed in {res.steps} FIRE steps ({res.wall_s:.1f} s): U/N = {res.energy_per_bubble:.3e}, <z> = {res.mean_z:.2f}"
         )
-    ripen(atoms, run, xi=xi, t_end=t_end, resume=dyn_resume, progress=progress)
+    ripen(atoms, run, xi=xi, t_end=t_end, resume=dyn_resume, progress=progress, frame_dt=frame_dt)
     print("analysing ...")
-    results = analyse(run, outdir, t_min=180.0)
+    # a laptop-sized run reaches dynamical scaling earlier than the paper's t > 180 for N = 1000
+    results = analyse(run, outdir, t_min=min(t_min, 0.5 * t_end))
     print(
         json.dumps(
             {k: results[k] for k in ("fractal_dimension", "energy_drops", "mean_z") if k in results}, default=float
