@@ -1,0 +1,189 @@
+"""The simulations behind the figure scripts, run once per scale and shared (a Dask study).
+
+Every ``fig_*.py`` calls :func:`campaign` with its ``--scale``; the runs live
+in ``examples/_runs/<scale>/`` and are reused (and resumed) by the other
+figures. Scales:
+
+* ``quick``: seconds per run (CI keeps the examples alive with it);
+* ``laptop`` (default): N = 300, 2 seeds, xi = 1e-3, 1e-2, 1e-1 and QR,
+  t = 160; about 6 minutes on 2 cores;
+* ``paper``: N = 1000, 4 seeds, xi = 1e-4 .. 1 and QR, t = 600, frames every
+  time unit: the paper's set-up; about two days on 2 cores (xi = 1e-4 alone
+  needs 6e7 Euler steps per run), hours on a cluster with ``--scheduler``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).parent
+sys.path.insert(0, str(HERE.parent))
+
+from ase_foam.study import RunSpec, Study  # noqa: E402
+
+SCALES = {
+    "quick": dict(
+        n=250,
+        seeds=[0],
+        xis=[1e-2, 1e-1],
+        t_end=20.0,
+        frame_dt=0.1,
+        t_min=4.0,
+        qr_dt=0.5,
+        qr_t=4.0,
+        is_every=40,
+        rq=2,
+        scramble_at=8.0,
+        t_after=14.0,
+    ),
+    "laptop": dict(
+        n=300,
+        seeds=[0, 1],
+        xis=[1e-3, 1e-2, 1e-1],
+        t_end=160.0,
+        frame_dt=0.5,
+        t_min=50.0,
+        qr_dt=0.2,
+        qr_t=80.0,
+        is_every=10,
+        rq=20,
+        scramble_at=100.0,
+        t_after=160.0,
+    ),
+    "paper": dict(
+        n=1000,
+        seeds=[0, 1, 2, 3],
+        xis=[1e-4, 1e-3, 1e-2, 1e-1, 1.0],
+        t_end=600.0,
+        frame_dt=1.0,
+        t_min=180.0,
+        qr_dt=0.1,
+        qr_t=600.0,
+        is_every=10,
+        rq=20,
+        scramble_at=400.0,
+        t_after=600.0,
+    ),
+}
+
+# numbers the paper reports, printed next to ours by the figure scripts
+PAPER = {
+    "strain_exponent": 1.36,
+    "stress_exponent": 0.88,
+    "path_exponent": 1.37,
+    "fractal_dimension": 1.46,
+    "beta": 0.24,
+    "phi_J": 0.72,
+    "intermittency_ends_xi": 1e-3,
+}
+
+
+def parser(description: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument(
+        "--scale", choices=tuple(SCALES), default="laptop", help="simulation size (see examples/campaign.py)"
+    )
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address (default: a LocalCluster)")
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--out", default=str(HERE.parent / "docs" / "img"), help="where the PNG goes")
+    return p
+
+
+def specs(scale: str) -> list[RunSpec]:
+    c = SCALES[scale]
+    base = {"n": c["n"], "radii_seed": 11, "frame_dt": c["frame_dt"], "t_end": c["t_end"]}
+    runs = [RunSpec("ripen", {**base, "xi": xi, "seed": s}) for xi in c["xis"] for s in c["seeds"]]
+    runs += [
+        RunSpec("qr", {"n": c["n"], "radii_seed": 11, "seed": s, "dt": c["qr_dt"], "t_end": c["qr_t"]})
+        for s in c["seeds"]
+    ]
+    for xi in c["xis"]:
+        runs.append(RunSpec("is", {**base, "xi": xi, "seed": c["seeds"][0], "source": "ripen", "every": c["is_every"]}))
+        for ripening in (True, False):
+            runs.append(
+                RunSpec(
+                    "scramble",
+                    {
+                        **base,
+                        "xi": xi,
+                        "seed": c["seeds"][0],
+                        "source": "ripen",
+                        "at": c["scramble_at"],
+                        "scramble_seed": 5,
+                        "ripening_after": ripening,
+                        "t_end_after": c["t_after"],
+                    },
+                )
+            )
+    runs.append(
+        RunSpec(
+            "rq",
+            {
+                "n": c["n"],
+                "radii_seed": 11,
+                "seed": c["seeds"][0],
+                "dt": c["qr_dt"],
+                "t_end": c["qr_t"],
+                "source": "qr",
+                "n_quench": c["rq"],
+            },
+        )
+    )
+    return runs
+
+
+def campaign(scale: str, scheduler: str | None = None, workers: int | None = None) -> Study:
+    """Run (or reuse) every simulation of a scale; returns the Study (folders via ``study.folder(spec)``)."""
+    study = Study(specs(scale), HERE / "_runs" / scale, name=f"figures-{scale}", retries=2)
+    study.directory.mkdir(parents=True, exist_ok=True)
+    (study.directory / "study.json").write_text(
+        json.dumps(
+            {
+                "name": study.name,
+                "retries": 2,
+                "runs": [{"protocol": r.protocol, "params": r.params} for r in study.runs],
+            },
+            default=str,
+        )
+    )
+    todo = [r for r in study.runs if study._status(r) != "done"]
+    if todo:
+        study.run(scheduler=scheduler, workers=workers, progress=True)
+    failed = study.failed()
+    if failed:
+        raise RuntimeError("campaign runs failed: " + "; ".join(f"{f['id']}: {f.get('error')}" for f in failed))
+    return study
+
+
+def ripen_paths(study: Study, scale: str, xi: float) -> list[Path]:
+    return [study.folder(r) / "run.traj" for r in study.runs if r.protocol == "ripen" and r.params["xi"] == xi]
+
+
+def find(study: Study, protocol: str, **match) -> Path:
+    for r in study.runs:
+        if r.protocol == protocol and all(r.params.get(k) == v for k, v in match.items()):
+            return study.folder(r)
+    raise KeyError(f"no {protocol} run with {match}")
+
+
+def save(fig, out: str, name: str) -> Path:
+    path = Path(out) / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    print(f"wrote {path}")
+    return path
+
+
+def report(name: str, scale: str, rows: dict) -> None:
+    """Print ours next to the paper's numbers and keep them for the gallery page."""
+    print(f"\n{name} ({scale} scale)")
+    for key, (ours, paper) in rows.items():
+        o = f"{ours:.3g}" if isinstance(ours, float) else str(ours)
+        print(f"  {key:<40} ours {o:>10}   paper {paper}")
+    path = HERE / "_runs" / scale / "numbers.json"
+    data = json.loads(path.read_text()) if path.exists() else {}
+    data[name] = {k: {"ours": v[0], "paper": v[1]} for k, v in rows.items()}
+    path.write_text(json.dumps(data, indent=1, default=str))

@@ -1,0 +1,48 @@
+"""SI Fig. UIS: U(t) and the inherent-structure energies U_IS(t) under runs at the two largest xi.
+
+At xi = 1 FIRE finds unjammed minima (U_IS = 0): the polydispersity grown at high De
+raises phi_J above 0.75.
+
+    python examples/fig_uis.py [--scale quick|laptop|paper]
+"""
+
+import json
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from campaign import SCALES, campaign, find, parser, report, ripen_paths, save  # noqa: E402
+
+from ase_foam.analysis import FoamTrajectory  # noqa: E402
+
+
+def main():
+    args = parser(__doc__).parse_args()
+    c = SCALES[args.scale]
+    study = campaign(args.scale, args.scheduler, args.workers)
+    xis = c["xis"][-2:]
+    fig, axes = plt.subplots(len(xis), 1, figsize=(6, 3.2 * len(xis)), squeeze=False)
+    rows = {}
+    for ax, xi in zip(axes[:, 0], xis, strict=True):
+        run = FoamTrajectory.load(ripen_paths(study, args.scale, xi)[0])
+        data = json.loads((find(study, "is", xi=xi) / "is.json").read_text())
+        n = np.interp(data["time"], run.times, run.n_bubbles)
+        ax.plot(run.times, run.energy / run.n_bubbles, lw=0.8, label="U/N")
+        u_is = np.array(data["U_IS"]) / n
+        ax.plot(data["time"], np.maximum(u_is, 1e-12), "ko", ms=3, label=r"$U_{IS}/N$ (1e-12: unjammed)")
+        ax.set(yscale="log", xlabel="t", title=f"xi = {xi:g}")
+        ax.legend(fontsize=8, frameon=False)
+        rows[f"fraction of unjammed IS, xi={xi:g}"] = (float(np.mean(data["unjammed"])), "~1 at xi = 1")
+        rows[f"mean U/U_IS gap per bubble, xi={xi:g}"] = (
+            float(np.mean(np.array(data["U"]) / n - u_is)),
+            "grows with xi",
+        )
+    fig.tight_layout()
+    save(fig, args.out, "fig_uis.png")
+    report("fig_uis", args.scale, rows)
+
+
+if __name__ == "__main__":
+    main()
