@@ -70,7 +70,8 @@ def foam_state(atoms: Atoms) -> FoamState:
     if dim == 2:
         pos = pos.copy()
         pos[:, 2] = 0.0  # a 2D foam has no z: distances are in-plane
-    check_minimum_image(radii, box)
+    flat = dim == 3 and len(pos) > 1 and float(np.ptp(pos[:, 2])) == 0.0
+    check_minimum_image(radii, box, flat_hint=flat)
     return FoamState(pos, radii, box)
 
 

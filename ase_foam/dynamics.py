@@ -196,6 +196,11 @@ class RipeningDynamics(MolecularDynamics):
         self._load_state(atoms)
         st = foam_state(atoms)
         self.min_bubbles = st.box.dim + 2 if min_bubbles is None else int(min_bubbles)
+        if st.n < self.min_bubbles:
+            raise FoamInputError(
+                f"the foam has {st.n} bubble(s), fewer than min_bubbles={self.min_bubbles}: nothing to ripen "
+                "(pass min_bubbles to run a smaller system)"
+            )
         self._ripening = bool(ripening)
         self._build_params()
         if integrator in I.EXPLICIT_FIXED and stability != "ignore":

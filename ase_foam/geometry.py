@@ -225,7 +225,7 @@ def check_positions(pos: np.ndarray, dim: int, radii: np.ndarray | None = None) 
             )
 
 
-def check_minimum_image(radii: np.ndarray, box: Box) -> None:
+def check_minimum_image(radii: np.ndarray, box: Box, flat_hint: bool = False) -> None:
     """Refuse foams where some pair has a_i + a_j >= min(box height)/2.
 
     Beyond that a pair of bubbles can overlap through two periodic images, which
@@ -242,6 +242,11 @@ def check_minimum_image(radii: np.ndarray, box: Box) -> None:
     top2 = np.partition(radii, len(radii) - 2)[-2:]
     pair = float(top2.sum())
     limit = box.min_height / 2
+    if pair >= limit and flat_hint:
+        raise MinimumImageError(
+            f"the box is only {box.min_height:.4g} high but bubbles have a_i + a_j up to {pair:.4g}, and every "
+            "bubble has the same z: is this a 2D foam? Use pbc=(True, True, False) for a foam in the xy plane"
+        )
     if pair >= limit:
         n = len(radii)
         need = int(np.ceil(n * (pair / limit) ** box.dim * 1.05))

@@ -309,3 +309,34 @@ def test_bad_parameters():
         BubbleCalculator(epsilon=-1)
     with pytest.raises(ValueError, match="skin"):
         BubbleCalculator(skin=0)
+
+
+def test_radii_of_a_non_real_dtype_are_refused():
+    atoms = _foam()
+    atoms.arrays["radii"] = atoms.arrays["radii"].astype(complex)
+    atoms.calc = BubbleCalculator()
+    with pytest.raises(FoamInputError, match="real numbers"):
+        atoms.get_potential_energy()
+
+
+def test_a_2d_foam_given_a_3d_box_gets_a_hint():
+    flat = dense_foam(60, 2, seed=1)
+    flat.set_pbc(True)  # the nominal third vector (length 1) is now a real period
+    flat.calc = BubbleCalculator()
+    with pytest.raises(MinimumImageError, match="2D foam"):
+        flat.get_potential_energy()
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(n=0), "n="),
+        (dict(n=10, phi=-0.5), "phi="),
+        (dict(n=10, dim=4), "dim="),
+        (dict(n=10, shape=0), "shape="),
+        (dict(n=10, scale=-1), "scale="),
+    ],
+)
+def test_random_foam_parameters(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        random_foam(**kwargs)

@@ -330,3 +330,32 @@ def test_quasistatic_ripening_stores_minima(minimum3d, tmp_path):
         assert np.linalg.norm(f.get_forces(), axis=1).max() < 1e-10
     assert frames[-1].info["time"] == pytest.approx(3.0)
     assert not np.array_equal(frames[-1].arrays["radii"][:5], frames[0].arrays["radii"][:5])
+
+
+def test_empty_and_too_small_foams_are_refused(minimum2d):
+    from ase_foam.geometry import FoamInputError
+
+    one = fresh(minimum2d)[:1]
+    one.arrays["radii"] = minimum2d.arrays["radii"][:1].copy()
+    one.calc = BubbleCalculator()
+    with pytest.raises(FoamInputError, match="min_bubbles"):
+        RipeningDynamics(one, xi=0.01)
+    RipeningDynamics(one, xi=0.01, min_bubbles=1).run(10)  # a lone bubble shrinks and is fine
+
+
+def test_disk_full_mid_run_stops_with_a_clear_error_and_keeps_frames(minimum3d, tmp_path, monkeypatch):
+    atoms = fresh(minimum3d)
+    path = tmp_path / "run.traj"
+    dyn = RipeningDynamics(atoms, xi=0.01, trajectory=path, loginterval=50)
+    dyn.run(100)
+
+    def no_space(data):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(dyn._writer._traj.backend.fd, "write", no_space, raising=False)
+    with pytest.raises(OSError, match="frames written before are intact"):
+        dyn.run(100)
+    monkeypatch.undo()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert [f.info["step"] for f in fio.read(path, ":")] == [0, 50, 100]
