@@ -71,7 +71,7 @@ def main() -> None:
     samples = []
     t0 = time.time()
     chunk = args.steps // 20
-    for k in range(20):
+    for _ in range(20):
         if not dyn.run(chunk):
             break
         samples.append({"step": dyn.nsteps, "rss_mb": rss_mb(), "wall_s": time.time() - t0, "n": len(atoms)})
