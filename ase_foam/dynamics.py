@@ -645,6 +645,7 @@ class RipeningDynamics(MolecularDynamics):
             self.nl.build(self.pos, self.radii, self.box)
             self.n_rebuilds += 1
             self.cnt[I.C_HAVEK1] = 0
+            self.kp[1:] = 0.0  # implicit solves restart cold here too (their warm start lives in kp)
             res = self._frame_results()
             self.calc.results = res
             self._write_frame(res)

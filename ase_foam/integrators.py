@@ -187,54 +187,107 @@ def _rhs(
     return energy, offsets, partners
 
 
+@njit(cache=True, inline="always")
+def _apply_block(Dinv, i, r, z):
+    z[i, 0] = Dinv[i, 0, 0] * r[i, 0] + Dinv[i, 0, 1] * r[i, 1] + Dinv[i, 0, 2] * r[i, 2]
+    z[i, 1] = Dinv[i, 1, 0] * r[i, 0] + Dinv[i, 1, 1] * r[i, 1] + Dinv[i, 1, 2] * r[i, 2]
+    z[i, 2] = Dinv[i, 2, 0] * r[i, 0] + Dinv[i, 2, 1] * r[i, 1] + Dinv[i, 2, 2] * r[i, 2]
+
+
 @njit(cache=True)
 def _pcg(ci, cj, K, m, c, Dinv, b, x, r, z, p, Ap, tol, maxiter):
-    """Solve (I + c H) x = b by block-Jacobi PCG, H = sum_contacts K. Returns iterations, -1 on failure."""
+    """Solve (I + c H) x = b by block-Jacobi PCG, H = sum_contacts K. Returns iterations, -1 on failure.
+
+    ``x`` holds the starting guess on entry (the previous step's solution:
+    successive steps solve nearly the same system). Plain loops, no
+    temporary arrays inside the iteration.
+    """
     n = b.shape[0]
-    x[:, :] = 0.0
-    r[:, :] = b
-    bnorm = math.sqrt(np.sum(b * b))
-    if bnorm == 0.0:
-        return 0
+    bnorm2 = 0.0
     for i in range(n):
         for a in range(3):
-            z[i, a] = Dinv[i, a, 0] * r[i, 0] + Dinv[i, a, 1] * r[i, 1] + Dinv[i, a, 2] * r[i, 2]
-    p[:, :] = z
-    rz = np.sum(r * z)
+            bnorm2 += b[i, a] * b[i, a]
+    if bnorm2 == 0.0:
+        for i in range(n):
+            for a in range(3):
+                x[i, a] = 0.0
+        return 0
+    tol2 = tol * tol * bnorm2
+    # warm start from the x passed in (the previous step's solution): r = b - (I + c H) x
+    for i in range(n):
+        for a in range(3):
+            r[i, a] = b[i, a] - x[i, a]
+            if not math.isfinite(x[i, a]):
+                x[i, a] = 0.0
+                r[i, a] = b[i, a]
+    for q in range(m):
+        i = ci[q]
+        j = cj[q]
+        d0 = x[i, 0] - x[j, 0]
+        d1 = x[i, 1] - x[j, 1]
+        d2 = x[i, 2] - x[j, 2]
+        for a in range(3):
+            acc = c * (K[q, a, 0] * d0 + K[q, a, 1] * d1 + K[q, a, 2] * d2)
+            r[i, a] -= acc
+            r[j, a] += acc
+    rr0 = 0.0
+    for i in range(n):
+        for a in range(3):
+            rr0 += r[i, a] * r[i, a]
+    if rr0 <= tol2:
+        return 0
+    rz = 0.0
+    for i in range(n):
+        _apply_block(Dinv, i, r, z)
+        for a in range(3):
+            p[i, a] = z[i, a]
+            rz += r[i, a] * z[i, a]
     for it in range(1, maxiter + 1):
         # Ap = p + c sum_contacts K (p_i - p_j) on i, minus on j
-        Ap[:, :] = p
+        for i in range(n):
+            for a in range(3):
+                Ap[i, a] = p[i, a]
         for q in range(m):
             i = ci[q]
             j = cj[q]
+            d0 = p[i, 0] - p[j, 0]
+            d1 = p[i, 1] - p[j, 1]
+            d2 = p[i, 2] - p[j, 2]
             for a in range(3):
-                acc = (
-                    K[q, a, 0] * (p[i, 0] - p[j, 0])
-                    + K[q, a, 1] * (p[i, 1] - p[j, 1])
-                    + K[q, a, 2] * (p[i, 2] - p[j, 2])
-                )
-                Ap[i, a] += c * acc
-                Ap[j, a] -= c * acc
-        pAp = np.sum(p * Ap)
+                acc = c * (K[q, a, 0] * d0 + K[q, a, 1] * d1 + K[q, a, 2] * d2)
+                Ap[i, a] += acc
+                Ap[j, a] -= acc
+        pAp = 0.0
+        for i in range(n):
+            for a in range(3):
+                pAp += p[i, a] * Ap[i, a]
         if not pAp > 0.0:
             return -1  # indefinite: the step cannot resolve a negative curvature
         step = rz / pAp
-        x += step * p
-        r -= step * Ap
-        if math.sqrt(np.sum(r * r)) <= tol * bnorm:
-            return it
+        rr = 0.0
         for i in range(n):
             for a in range(3):
-                z[i, a] = Dinv[i, a, 0] * r[i, 0] + Dinv[i, a, 1] * r[i, 1] + Dinv[i, a, 2] * r[i, 2]
-        rz_new = np.sum(r * z)
-        p *= rz_new / rz
-        p += z
+                x[i, a] += step * p[i, a]
+                r[i, a] -= step * Ap[i, a]
+                rr += r[i, a] * r[i, a]
+        if rr <= tol2:
+            return it
+        rz_new = 0.0
+        for i in range(n):
+            _apply_block(Dinv, i, r, z)
+            for a in range(3):
+                rz_new += r[i, a] * z[i, a]
+        beta = rz_new / rz
+        for i in range(n):
+            for a in range(3):
+                p[i, a] = z[i, a] + beta * p[i, a]
         rz = rz_new
     return -1
 
 
 @njit(cache=True)
 def _block_jacobi(ci, cj, K, m, c, n, Dinv):
+    """Inverses of the 3x3 diagonal blocks of I + c H (closed form: symmetric, positive for c H >= -I)."""
     D = np.zeros((n, 3, 3))
     for i in range(n):
         for a in range(3):
@@ -247,7 +300,28 @@ def _block_jacobi(ci, cj, K, m, c, n, Dinv):
                 D[i, a, b] += c * K[q, a, b]
                 D[j, a, b] += c * K[q, a, b]
     for i in range(n):
-        Dinv[i] = np.linalg.inv(D[i])
+        a00, a01, a02 = D[i, 0, 0], D[i, 0, 1], D[i, 0, 2]
+        a10, a11, a12 = D[i, 1, 0], D[i, 1, 1], D[i, 1, 2]
+        a20, a21, a22 = D[i, 2, 0], D[i, 2, 1], D[i, 2, 2]
+        c00 = a11 * a22 - a12 * a21
+        c01 = a02 * a21 - a01 * a22
+        c02 = a01 * a12 - a02 * a11
+        det = a00 * c00 + a10 * c01 + a20 * c02
+        if det == 0.0 or not math.isfinite(det):
+            for a in range(3):
+                for b in range(3):
+                    Dinv[i, a, b] = 1.0 if a == b else 0.0
+            continue
+        inv = 1.0 / det
+        Dinv[i, 0, 0] = c00 * inv
+        Dinv[i, 0, 1] = c01 * inv
+        Dinv[i, 0, 2] = c02 * inv
+        Dinv[i, 1, 0] = (a12 * a20 - a10 * a22) * inv
+        Dinv[i, 1, 1] = (a00 * a22 - a02 * a20) * inv
+        Dinv[i, 1, 2] = (a02 * a10 - a00 * a12) * inv
+        Dinv[i, 2, 0] = (a10 * a21 - a11 * a20) * inv
+        Dinv[i, 2, 1] = (a01 * a20 - a00 * a21) * inv
+        Dinv[i, 2, 2] = (a00 * a11 - a01 * a10) * inv
 
 
 @njit(cache=True)

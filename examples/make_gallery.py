@@ -1,0 +1,71 @@
+"""Write docs/gallery.md from the figures in docs/img and the numbers the figure scripts recorded.
+
+    python examples/make_gallery.py [--scale laptop]
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+from campaign import HERE, SCALES
+
+CAPTIONS = {
+    "fig_avalanches": ("Fig. avalanches", "Relative energy drops, their distribution, mean energy versus xi, and U(t) beside U_IS(t)."),
+    "fig_msds": ("Fig. MSDs", "Strain and stress MSDs for each xi; inset |G*(w)| by Mason's method."),
+    "fig_stress_msds": ("Fig. stressMSDs", "High-dimensional MSDs: Delta R^2 and Delta sigma^2 versus contour length."),
+    "fig_sqrheology": ("Fig. sqrheology", "Random quench (RQ) versus quasistatic ripening (QR): path geometry, energies, coordination."),
+    "fig_qsreset": ("Fig. QSreset", "A scrambled quasistatic foam: coordination, its autocorrelation, radius statistics."),
+    "fig_reset": ("Fig. reset", "Viscous foams scrambled mid-run, with and without ripening, against the unscrambled runs."),
+    "fig_rheology": ("SI Fig. rheology", "Creep compliance |J(w)| and modulus |G*(w)|; local exponent of G* versus De."),
+    "fig_dr2a": ("SI Fig. dr2a", "Per-bubble MSD times radius against radius at tau = 1 and 10."),
+    "fig_uis": ("SI Fig. UIS", "U(t) and inherent-structure energies at the largest xi."),
+    "fig_a2t": ("SI Fig. a2t", "<a>^2(t) and std(a)/<a> for each xi and QR."),
+    "fig_dsdt": ("SI Fig. dsdt", "Mean contour length versus lag time (slope 1)."),
+    "fig_msdsai": ("SI Fig. MSDsai", "Strain and stress MSDs by radius tertile."),
+}
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--scale", default="laptop")
+    args = p.parse_args()
+    c = SCALES[args.scale]
+    numbers = json.loads((HERE / "_runs" / args.scale / "numbers.json").read_text())
+    lines = [
+        "# Figure gallery",
+        "",
+        f"Every figure of the paper, redrawn by `examples/fig_*.py` at the **{args.scale}** scale "
+        f"(N = {c['n']}, {len(c['seeds'])} seeds, xi = {', '.join(f'{x:g}' for x in c['xis'])}, t up to {c['t_end']:g}, "
+        f"analysis window t > {c['t_min']:g}). Regenerate with "
+        "`for f in examples/fig_*.py; do python $f --scale laptop; done && python examples/make_gallery.py` "
+        "(about 8 minutes on 2 cores; the runs are shared, see `examples/campaign.py`). `--scale paper` is the "
+        "paper's set-up (N = 1000, 4 seeds, xi = 1e-4 .. 1, t = 600): about two days on 2 cores, dominated by "
+        "xi = 1e-4 (6e7 Euler steps per run).",
+        "",
+        "!!! note \"What the laptop scale can and cannot show\"",
+        "    The trends are the paper's: intermittent, near-minimum dynamics at small xi and smooth motion far above",
+        "    the inherent structures at large xi; mean energy rising with xi; Delta s proportional to tau; scrambles",
+        "    that leave QR statistics unchanged while viscous foams recover slowly. The *exponents* need the paper's",
+        "    scale: with 110 time units of window the statistics cut stops the MSDs at tau ~ 3, still in the ballistic",
+        "    regime (exponents near 2), where the paper's exponents (1.36, 0.88) come from lags up to ~100.",
+        "",
+    ]
+    for name, (title, caption) in CAPTIONS.items():
+        lines += [f"## {title}", "", caption, "", f"![{title}](img/{name}.png)", ""]
+        rows = numbers.get(name, {})
+        if rows:
+            lines += ["| quantity | ours | paper |", "|---|---|---|"]
+            for key, v in rows.items():
+                ours = v["ours"]
+                ours = f"{ours:.3g}" if isinstance(ours, float) else str(ours)
+                lines.append(f"| {key} | {ours} | {v['paper']} |")
+            lines.append("")
+        lines.append(f"Command: `python examples/{name}.py --scale {args.scale}`")
+        lines.append("")
+    out = HERE.parent / "docs" / "gallery.md"
+    out.write_text("\n".join(lines))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
