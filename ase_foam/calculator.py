@@ -130,8 +130,8 @@ class BubbleCalculator(Calculator):
     default_parameters = {"epsilon": 1.0, "skin": 0.3, "cell_size": None}
     nolabel = True
 
-    def __init__(self, **kwargs):
-        Calculator.__init__(self, **kwargs)
+    def __init__(self, epsilon: float = 1.0, skin: float = 0.3, cell_size: float | None = None, **kwargs):
+        Calculator.__init__(self, epsilon=epsilon, skin=skin, cell_size=cell_size, **kwargs)
         self._check_parameters()
         self.nl = VerletList(self.parameters["skin"], self.parameters["cell_size"])
         self.n_kernel_calls = 0

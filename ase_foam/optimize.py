@@ -280,8 +280,10 @@ class FIRE(Optimizer):
         Use the numba fast path (None: whenever the calculator is a
         BubbleCalculator on plain Atoms).
 
+    Notes
+    -----
     After ``run``, ``stop_reason`` is one of "converged", "unjammed",
-    "stalled" or "steps" (budget used up), and ``converged_`` whether a
+    "stalled" or "steps" (budget used up), and ``converged_`` tells whether a
     minimum was reached (converged or unjammed).
     """
 

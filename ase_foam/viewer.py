@@ -15,7 +15,8 @@ from ase.utils.plugins import ExternalViewer
 VIEWER_ENTRYPOINT = ExternalViewer(desc="Bubbles to scale (ase_foam, matplotlib)", module="ase_foam.viewer")
 
 
-def view_foam(atoms, *args, path: str | None = None, color_by: str | None = "coordination", **kwargs):
+def view_foam(atoms, data=None, repeat=None, path: str | None = None, color_by: str | None = "coordination", **kwargs):
+    """Draw frames (first, middle, last) to scale; ``data`` and ``repeat`` of ASE's view() are not used."""
     import matplotlib
     import matplotlib.pyplot as plt
     from ase import Atoms

@@ -17,9 +17,8 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import machine, write_json  # noqa: E402
-
 import numpy as np  # noqa: E402
+from common import machine, write_json  # noqa: E402
 
 
 def synthetic(T: int, N: int):
@@ -29,9 +28,16 @@ def synthetic(T: int, N: int):
     pos = 10 + np.cumsum(1e-3 * rng.standard_normal((T, N, 3)), axis=0)
     stresses = np.cumsum(1e-4 * rng.standard_normal((T, N, 6)), axis=0)
     return FoamTrajectory(
-        times=np.arange(T, dtype=float), ids=np.arange(N), alive=np.ones((T, N), dtype=bool), positions=pos,
-        radii=np.full((T, N), 0.6), energy=np.ones(T), cells=np.tile(np.eye(3) * 20.0, (T, 1, 1)), dim=3,
-        stresses=stresses, coordination=np.full((T, N), 6, dtype=np.int64),
+        times=np.arange(T, dtype=float),
+        ids=np.arange(N),
+        alive=np.ones((T, N), dtype=bool),
+        positions=pos,
+        radii=np.full((T, N), 0.6),
+        energy=np.ones(T),
+        cells=np.tile(np.eye(3) * 20.0, (T, 1, 1)),
+        dim=3,
+        stresses=stresses,
+        coordination=np.full((T, N), 6, dtype=np.int64),
     )
 
 
@@ -70,9 +76,15 @@ def main() -> None:
     t0 = time.perf_counter()
     FoamTrajectory.load(path)
     timings["load_s_per_1000_frames"] = (time.perf_counter() - t0) * 5
-    payload = {"command": "python benchmarks/analysis_speed.py" + ("" if args.frames == 10_000 else f" --frames {args.frames}"),
-               "machine": machine(), "n": args.n, "frames": args.frames, "timings": timings,
-               "pairs": int(p.results.counts.sum())}
+    payload = {
+        "command": "python benchmarks/analysis_speed.py"
+        + ("" if args.frames == 10_000 else f" --frames {args.frames}"),
+        "machine": machine(),
+        "n": args.n,
+        "frames": args.frames,
+        "timings": timings,
+        "pairs": int(p.results.counts.sum()),
+    }
     print(timings)
     print("wrote", write_json("analysis_speed.json", payload))
 

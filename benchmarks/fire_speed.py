@@ -53,20 +53,40 @@ def ours(atoms, steps=10_000_000) -> dict:
     t0 = time.perf_counter()
     opt.run(fmax=FMAX, steps=steps)
     wall = time.perf_counter() - t0
-    return {"steps": opt.nsteps, "wall_s": wall, "s_per_step": wall / max(opt.nsteps, 1), "reason": opt.stop_reason,
-            "U_per_bubble": atoms.get_potential_energy() / len(atoms)}
+    return {
+        "steps": opt.nsteps,
+        "wall_s": wall,
+        "s_per_step": wall / max(opt.nsteps, 1),
+        "reason": opt.stop_reason,
+        "U_per_bubble": atoms.get_potential_energy() / len(atoms),
+    }
 
 
 def ase_fire(atoms, steps) -> dict:
     from ase.optimize import FIRE as AseFIRE
 
-    opt = AseFIRE(atoms, dt=PARAMS["dt"], dtmax=PARAMS["dt_max"], Nmin=PARAMS["n_min"], finc=PARAMS["f_inc"],
-                  fdec=PARAMS["f_dec"], astart=PARAMS["alpha_start"], fa=PARAMS["f_alpha"], maxstep=1e9, logfile=None)
+    opt = AseFIRE(
+        atoms,
+        dt=PARAMS["dt"],
+        dtmax=PARAMS["dt_max"],
+        Nmin=PARAMS["n_min"],
+        finc=PARAMS["f_inc"],
+        fdec=PARAMS["f_dec"],
+        astart=PARAMS["alpha_start"],
+        fa=PARAMS["f_alpha"],
+        maxstep=1e9,
+        logfile=None,
+    )
     t0 = time.perf_counter()
     converged = opt.run(fmax=FMAX, steps=steps)
     wall = time.perf_counter() - t0
-    return {"steps": opt.nsteps, "wall_s": wall, "s_per_step": wall / max(opt.nsteps, 1), "converged": bool(converged),
-            "U_per_bubble": atoms.get_potential_energy() / len(atoms)}
+    return {
+        "steps": opt.nsteps,
+        "wall_s": wall,
+        "s_per_step": wall / max(opt.nsteps, 1),
+        "converged": bool(converged),
+        "U_per_bubble": atoms.get_potential_energy() / len(atoms),
+    }
 
 
 def jax_fire(atoms, steps, chunk=500) -> dict | None:
@@ -82,12 +102,23 @@ def jax_fire(atoms, steps, chunk=500) -> dict | None:
     displacement, shift = space.periodic(L)
     sigma = jnp.asarray(2.0 * atoms.arrays["radii"], dtype=jnp.float64)
     neighbor_fn, energy_fn = energy.soft_sphere_neighbor_list(
-        displacement, L, sigma=sigma, alpha=2.0, dr_threshold=0.3 * float(np.mean(atoms.arrays["radii"])),
+        displacement,
+        L,
+        sigma=sigma,
+        alpha=2.0,
+        dr_threshold=0.3 * float(np.mean(atoms.arrays["radii"])),
         format=partition.Dense,
     )
     init_fn, apply_fn = minimize.fire_descent(
-        energy_fn, shift, dt_start=PARAMS["dt"], dt_max=PARAMS["dt_max"], n_min=PARAMS["n_min"], f_inc=PARAMS["f_inc"],
-        f_dec=PARAMS["f_dec"], alpha_start=PARAMS["alpha_start"], f_alpha=PARAMS["f_alpha"],
+        energy_fn,
+        shift,
+        dt_start=PARAMS["dt"],
+        dt_max=PARAMS["dt_max"],
+        n_min=PARAMS["n_min"],
+        f_inc=PARAMS["f_inc"],
+        f_dec=PARAMS["f_dec"],
+        alpha_start=PARAMS["alpha_start"],
+        f_alpha=PARAMS["f_alpha"],
     )
     R = jnp.asarray(atoms.positions % L, dtype=jnp.float64)
     nbrs = neighbor_fn.allocate(R)
@@ -122,9 +153,15 @@ def jax_fire(atoms, steps, chunk=500) -> dict | None:
             break
     wall = time.perf_counter() - t0
     e = float(energy_fn(state.position, neighbor=nbrs))
-    return {"steps": done, "wall_s": wall, "s_per_step": wall / max(done - 0, 1), "compile_s": t_compile,
-            "U_per_bubble": e / len(atoms), "max_force": float(np.linalg.norm(f, axis=1).max()),
-            "list_entries_per_bubble": int(nbrs.idx.shape[1])}
+    return {
+        "steps": done,
+        "wall_s": wall,
+        "s_per_step": wall / max(done - 0, 1),
+        "compile_s": t_compile,
+        "U_per_bubble": e / len(atoms),
+        "max_force": float(np.linalg.norm(f, axis=1).max()),
+        "list_entries_per_bubble": int(nbrs.idx.shape[1]),
+    }
 
 
 def main() -> None:
@@ -168,10 +205,19 @@ def main() -> None:
     tests = {}
     for a, b in (("ase_foam", "ase"), ("ase_foam", "jax_md"), ("ase", "jax_md")):
         if agree[a] and agree[b]:
-            tests[f"{a} vs {b}"] = {"ks_pvalue": float(ks_2samp(agree[a], agree[b]).pvalue),
-                                   "same_basin_fraction": float(np.mean(np.isclose(agree[a], agree[b], rtol=1e-6)))}
-    payload = {"command": "python benchmarks/fire_speed.py" + (" --quick" if args.quick else ""), "machine": machine(),
-               "params": PARAMS, "fmax": FMAX, "speed": speed, "U_IS_per_bubble": agree, "agreement": tests}
+            tests[f"{a} vs {b}"] = {
+                "ks_pvalue": float(ks_2samp(agree[a], agree[b]).pvalue),
+                "same_basin_fraction": float(np.mean(np.isclose(agree[a], agree[b], rtol=1e-6))),
+            }
+    payload = {
+        "command": "python benchmarks/fire_speed.py" + (" --quick" if args.quick else ""),
+        "machine": machine(),
+        "params": PARAMS,
+        "fmax": FMAX,
+        "speed": speed,
+        "U_IS_per_bubble": agree,
+        "agreement": tests,
+    }
     print(tests)
     print("wrote", write_json("fire_speed.json", payload))
 

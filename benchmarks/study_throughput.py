@@ -27,8 +27,10 @@ def main() -> None:
     for workers in (1, 2):
         folder = Path(f"/tmp/ase_foam_study_bench_{workers}")
         shutil.rmtree(folder, ignore_errors=True)
-        specs = expand({"protocol": "ripen", "xi": 0.05, "seed": list(range(16)), "t_end": 20.0},
-                       {"n": 250, "radii_seed": 1, "frame_dt": 1.0})
+        specs = expand(
+            {"protocol": "ripen", "xi": 0.05, "seed": list(range(16)), "t_end": 20.0},
+            {"n": 250, "radii_seed": 1, "frame_dt": 1.0},
+        )
         study = Study(specs, folder, name=f"bench{workers}")
         t0 = time.time()
         study.run(workers=workers, progress=False)
@@ -38,7 +40,11 @@ def main() -> None:
         print(workers, out[workers], flush=True)
     out["speedup_2_workers"] = out[1]["wall_s"] / out[2]["wall_s"]
     out["overhead_per_run_s"] = (out[1]["wall_s"] - out[1]["sum_run_s"]) / out[1]["runs"]
-    payload = {"command": "python benchmarks/study_throughput.py", "machine": machine(), **{str(k): v for k, v in out.items()}}
+    payload = {
+        "command": "python benchmarks/study_throughput.py",
+        "machine": machine(),
+        **{str(k): v for k, v in out.items()},
+    }
     print("wrote", write_json("study_throughput.json", payload))
 
 

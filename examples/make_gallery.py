@@ -1,22 +1,36 @@
 """Write docs/gallery.md from the figures in docs/img and the numbers the figure scripts recorded.
 
-    python examples/make_gallery.py [--scale laptop]
+python examples/make_gallery.py [--scale laptop]
 """
 
 import argparse
 import json
-from pathlib import Path
 
 from campaign import HERE, SCALES
 
 CAPTIONS = {
-    "fig_avalanches": ("Fig. avalanches", "Relative energy drops, their distribution, mean energy versus xi, and U(t) beside U_IS(t)."),
+    "fig_avalanches": (
+        "Fig. avalanches",
+        "Relative energy drops, their distribution, mean energy versus xi, and U(t) beside U_IS(t).",
+    ),
     "fig_msds": ("Fig. MSDs", "Strain and stress MSDs for each xi; inset |G*(w)| by Mason's method."),
     "fig_stress_msds": ("Fig. stressMSDs", "High-dimensional MSDs: Delta R^2 and Delta sigma^2 versus contour length."),
-    "fig_sqrheology": ("Fig. sqrheology", "Random quench (RQ) versus quasistatic ripening (QR): path geometry, energies, coordination."),
-    "fig_qsreset": ("Fig. QSreset", "A scrambled quasistatic foam: coordination, its autocorrelation, radius statistics."),
-    "fig_reset": ("Fig. reset", "Viscous foams scrambled mid-run, with and without ripening, against the unscrambled runs."),
-    "fig_rheology": ("SI Fig. rheology", "Creep compliance |J(w)| and modulus |G*(w)|; local exponent of G* versus De."),
+    "fig_sqrheology": (
+        "Fig. sqrheology",
+        "Random quench (RQ) versus quasistatic ripening (QR): path geometry, energies, coordination.",
+    ),
+    "fig_qsreset": (
+        "Fig. QSreset",
+        "A scrambled quasistatic foam: coordination, its autocorrelation, radius statistics.",
+    ),
+    "fig_reset": (
+        "Fig. reset",
+        "Viscous foams scrambled mid-run, with and without ripening, against the unscrambled runs.",
+    ),
+    "fig_rheology": (
+        "SI Fig. rheology",
+        "Creep compliance |J(w)| and modulus |G*(w)|; local exponent of G* versus De.",
+    ),
     "fig_dr2a": ("SI Fig. dr2a", "Per-bubble MSD times radius against radius at tau = 1 and 10."),
     "fig_uis": ("SI Fig. UIS", "U(t) and inherent-structure energies at the largest xi."),
     "fig_a2t": ("SI Fig. a2t", "<a>^2(t) and std(a)/<a> for each xi and QR."),
@@ -42,7 +56,7 @@ def main():
         "paper's set-up (N = 1000, 4 seeds, xi = 1e-4 .. 1, t = 600): about two days on 2 cores, dominated by "
         "xi = 1e-4 (6e7 Euler steps per run).",
         "",
-        "!!! note \"What the laptop scale can and cannot show\"",
+        '!!! note "What the laptop scale can and cannot show"',
         "    The trends are the paper's: intermittent, near-minimum dynamics at small xi and smooth motion far above",
         "    the inherent structures at large xi; mean energy rising with xi; Delta s proportional to tau; scrambles",
         "    that leave QR statistics unchanged while viscous foams recover slowly. The *exponents* need the paper's",

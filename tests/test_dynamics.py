@@ -359,3 +359,22 @@ def test_disk_full_mid_run_stops_with_a_clear_error_and_keeps_frames(minimum3d, 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         assert [f.info["step"] for f in fio.read(path, ":")] == [0, 50, 100]
+
+
+def test_quasistatic_ripening_converges_in_its_step(minimum3d):
+    """The QR ripening step is a numerical parameter: observables converge as dt -> 0."""
+    T = 2.0
+    results = {}
+    for dt in (0.4, 0.2, 0.1, 0.05):
+        atoms = fresh(minimum3d)
+        qr = QuasistaticRipening(atoms, dt=dt, fmax=1e-10)
+        qr.run_until(T)
+        results[dt] = (atoms.arrays["radii"].copy(), atoms.get_tags().copy(), atoms.get_potential_energy())
+    ref_a, ref_ids, ref_e = results[0.05]
+    errs = []
+    for dt in (0.4, 0.2, 0.1):
+        a, ids, _ = results[dt]
+        common, ia, ib = np.intersect1d(ids, ref_ids, return_indices=True)
+        errs.append(np.abs(a[ia] - ref_a[ib]).max())
+    assert errs[0] > errs[1] > errs[2]  # first order in the ripening step
+    assert errs[2] < 1e-3

@@ -166,9 +166,11 @@ class StrainMSD(_EnsembleMSD):
     min_samples : int
         Independent samples required at tau_max (the paper: ~100).
 
-    Results (after ``run()``): ``lagtimes``, ``msd`` (seed average),
+    Notes
+    -----
+    After ``run()``, ``results`` holds ``lagtimes``, ``msd`` (seed average),
     ``msd_runs``, ``msd_sem``, ``tau_max``, ``msds_by_particle`` (per run),
-    ``ids`` and ``mean_radius`` of the reduced bubbles, ``n_reduced``.
+    the ``ids`` and ``mean_radius`` of the reduced bubbles, and ``n_reduced``.
     """
 
     default_decades = 1.0

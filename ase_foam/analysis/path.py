@@ -91,9 +91,12 @@ class PathMSD:
         For relaxation paths: drop the frames with U / U_final above this
         (the paper drops U/U_IS > 10 of random quenches).
 
-    Results: ``ds`` (mean Delta s per bin), ``dR2``, ``dsigma2`` (or None),
-    ``counts`` (runs x bins), ``ds_runs`` / ``dR2_runs``, ``lag_times`` with
-    ``ds_vs_tau`` (the SI's Delta s versus tau), and ``fractal_dimension``.
+    Notes
+    -----
+    After ``run()``, ``results`` holds ``ds`` (mean Delta s per bin),
+    ``dR2``, ``dsigma2`` (or None), ``counts`` (runs x bins), ``ds_runs`` and
+    ``dR2_runs``, ``lag_times`` with ``ds_vs_tau`` (the SI's Delta s versus
+    tau), and ``fractal_dimension``.
     """
 
     def __init__(
