@@ -141,9 +141,15 @@ def _restore(atoms: Atoms) -> Atoms:
 
 def _good_frames(path: Path) -> tuple[int, int]:
     """(frames the index claims, frames that actually read)."""
+    with open(path, "rb") as fh:
+        magic = fh.read(8)
+    if not magic:
+        return 0, 0  # created, nothing written yet
     try:
         reader = TrajectoryReader(str(path))
     except Exception as exc:
+        if magic == b"- of Ulm"[: len(magic)]:
+            return 0, 0  # a trajectory whose header is still being written
         raise FoamTrajectoryError(f"{path} is not a readable ASE trajectory: {exc}") from exc
     with reader:
         total = len(reader)

@@ -16,6 +16,39 @@ from .dynamics import QuasistaticRipening, RipeningDynamics
 from .io import count_frames, read
 
 
+class DeferredInterrupt:
+    """Turn Ctrl-C into a flag checked between chunks of work.
+
+    A KeyboardInterrupt raised while numba code calls back into Python
+    surfaces as a SystemError deep in a kernel; deferring it to the next
+    frame boundary stops the run cleanly with every frame flushed.
+    """
+
+    def __init__(self):
+        self.requested = False
+        self._old = None
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def _handler(self, signum, frame):
+        if self.requested:  # a second Ctrl-C: stop at once
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+        return False
+
+
 def progress_bar(total: float, desc: str, enabled: bool = True, unit: str = "t"):
     from tqdm.auto import tqdm
 
@@ -58,14 +91,17 @@ def ripen(
     bar.update(t0)
     wall0, steps0 = time.perf_counter(), dyn.nsteps
     try:
-        t = t0
-        while t < t_end - 1e-12 and not dyn.terminated:
-            t_next = min(t_end, (math.floor(t / dyn.frame_dt + 1e-9) + 1) * dyn.frame_dt)
-            dyn.run_until(t_next)
-            bar.update(dyn.get_time() - t)
-            t = dyn.get_time()
-            rate = (dyn.nsteps - steps0) / max(time.perf_counter() - wall0, 1e-9)
-            bar.set_postfix_str(f"N={len(dyn.atoms)} steps/s={rate:.3g}")
+        with DeferredInterrupt() as interrupt:
+            t = t0
+            while t < t_end - 1e-12 and not dyn.terminated:
+                t_next = min(t_end, (math.floor(t / dyn.frame_dt + 1e-9) + 1) * dyn.frame_dt)
+                dyn.run_until(t_next)
+                bar.update(dyn.get_time() - t)
+                t = dyn.get_time()
+                rate = (dyn.nsteps - steps0) / max(time.perf_counter() - wall0, 1e-9)
+                bar.set_postfix_str(f"N={len(dyn.atoms)} steps/s={rate:.3g}")
+                if interrupt.requested:
+                    raise KeyboardInterrupt
     except KeyboardInterrupt:
         bar.close()
         dyn.close()

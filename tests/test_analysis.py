@@ -226,3 +226,22 @@ def test_coordination_and_radius_series_on_a_real_run(tmp_path):
     z = foam.coordination_numbers()
     last = foam.alive[-1]
     assert np.array_equal(z[-1, last], atoms.calc.get_coordination(atoms))
+
+
+def test_mean_energy_at_matched_radius_and_radius_distribution():
+    from ase_foam.analysis import mean_energy_at, radius_distribution
+
+    T, N = 50, 40
+    spread = 1 + 0.3 * np.linspace(-1, 1, N)  # the same shape of P(a/<a>) in every frame
+    radii = np.linspace(0.5, 0.9, T)[:, None] * spread[None, :]  # <a> grows from 0.5 to 0.9
+    energy = np.linspace(1.0, 2.0, T) * N
+    frames = frames_from_arrays(10 + np.zeros((T, N, 3)), radii=radii, energy=energy)
+    u, _ = mean_energy_at([frames], a2_target=0.49, tolerance=0.02)
+    k = np.abs(radii.mean(axis=1) ** 2 - 0.49) <= 0.02 * 0.49
+    assert k.any() and u == pytest.approx(np.linspace(1.0, 2.0, T)[k].mean())
+    with pytest.raises(ValueError, match="no frame"):
+        mean_energy_at([frames], a2_target=5.0)
+    x, p = radius_distribution(FoamTrajectory.from_frames(frames), bins=6)
+    width = x[1] - x[0]
+    assert np.sum(p) * width == pytest.approx(1.0)
+    assert x.min() > 0.6 and x.max() < 1.4  # a/<a> spans 0.7 .. 1.3 in every frame

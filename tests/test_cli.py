@@ -87,3 +87,46 @@ def test_quench_and_inherent_structures(tmp_path, monkeypatch):
     assert main(["is", "run.traj", "--every", "2", "-o", "is.json", "--no-progress"]) == 0
     data = json.loads((tmp_path / "is.json").read_text())
     assert len(data["U_IS"]) == 2 and all(u_is <= u + 1e-15 for u, u_is in zip(data["U"], data["U_IS"], strict=True))
+
+
+def test_ctrl_c_stops_cleanly_and_the_run_resumes(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    cmd = [
+        sys.executable,
+        "-m",
+        "ase_foam.cli",
+        "ripen",
+        "-n",
+        "250",
+        "--seed",
+        "2",
+        "--xi",
+        "0.001",
+        "--t-end",
+        "50",
+        "--frame-dt",
+        "0.5",
+        "-o",
+        "run.traj",
+        "--no-progress",
+    ]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    traj = tmp_path / "run.traj"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (traj.exists() and fio.count_frames(traj) >= 3):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert "--resume" in out
+    n = fio.count_frames(traj)
+    assert n >= 3
+    assert main(["ripen", "--resume", str(traj), "--t-end", "3", "--no-progress"]) == 0
+    frames = fio.read(traj, ":")
+    assert frames[-1].info["time"] == pytest.approx(max(3.0, frames[n - 1].info["time"]))
