@@ -324,6 +324,35 @@ def _block_jacobi(ci, cj, K, m, c, n, Dinv):
         Dinv[i, 2, 2] = (a00 * a11 - a01 * a10) * inv
 
 
+@njit(cache=True, inline="always")
+def _unstable(dot, dn2, dp2, k2, h, prm, fs, cnt):
+    """The explicit methods' two failure signatures, updated with this step; True when one is confirmed.
+
+    (1) a mode with R(z) < -1 flips sign and grows from step to step (Euler);
+    (2) a mode with R(z) > 1 grows monotonically until the contact
+    nonlinearity traps it in a spurious steady state: the step vanishes
+    although the force does not (Heun, RK4). A true solution moves by about
+    h k1 per step.
+    """
+    if dot < -0.5 * math.sqrt(dn2 * dp2) and dn2 > dp2:
+        cnt[C_OSC] += 1
+        if cnt[C_OSC] >= prm[P_OSC]:
+            return True
+    else:
+        cnt[C_OSC] = 0
+    if k2 > 0.0 and dn2 < 1e-4 * h * h * k2:
+        if cnt[C_STALL] == 0:
+            fs[F_KSTALL] = k2
+        cnt[C_STALL] += 1
+        if cnt[C_STALL] >= STALL_STEPS:
+            if k2 >= 0.25 * fs[F_KSTALL]:
+                return True
+            cnt[C_STALL] = 0
+    else:
+        cnt[C_STALL] = 0
+    return False
+
+
 @njit(cache=True)
 def _euler_loop(
     pos,
@@ -481,24 +510,9 @@ def _euler_loop(
         if not math.isfinite(max_d2) or math.sqrt(max_d2) > max_disp * mean_a:
             stop = DIVERGED
             break
-        if dot < -0.5 * math.sqrt(dn2 * dp2) and dn2 > dp2:
-            cnt[C_OSC] += 1
-            if cnt[C_OSC] >= prm[P_OSC]:
-                stop = DIVERGED
-                break
-        else:
-            cnt[C_OSC] = 0
-        if k2 > 0.0 and dn2 < 1e-4 * h * h * k2:
-            if cnt[C_STALL] == 0:
-                fs[F_KSTALL] = k2
-            cnt[C_STALL] += 1
-            if cnt[C_STALL] >= STALL_STEPS:
-                if k2 >= 0.25 * fs[F_KSTALL]:
-                    stop = DIVERGED
-                    break
-                cnt[C_STALL] = 0
-        else:
-            cnt[C_STALL] = 0
+        if _unstable(dot, dn2, dp2, k2, h, prm, fs, cnt):
+            stop = DIVERGED
+            break
         if vanished:
             n_removed = remove_vanished(vol, pos, rad_before, H, Hinv, ortho, removed, n_removed)
             stop = REMOVAL
@@ -825,31 +839,12 @@ def advance(
             stop = DIVERGED
             break
         if explicit_fixed:
-            # (1) a mode with R(z) < -1 flips sign and grows from step to step
-            if dot < -0.5 * math.sqrt(dn2 * dp2) and dn2 > dp2:
-                cnt[C_OSC] += 1
-                if cnt[C_OSC] >= prm[P_OSC]:
-                    stop = DIVERGED
-                    break
-            else:
-                cnt[C_OSC] = 0
-            # (2) a mode with R(z) > 1 grows monotonically until the nonlinearity
-            # traps it in a spurious steady state: the step vanishes although the
-            # force does not. A true solution moves by ~ h k1 per step.
             k2 = 0.0
             for i in range(n):
                 k2 += kp[0, i, 0] ** 2 + kp[0, i, 1] ** 2 + kp[0, i, 2] ** 2
-            if k2 > 0.0 and dn2 < 1e-4 * h * h * k2:
-                if cnt[C_STALL] == 0:
-                    fs[F_KSTALL] = k2
-                cnt[C_STALL] += 1
-                if cnt[C_STALL] >= STALL_STEPS:
-                    if k2 >= 0.25 * fs[F_KSTALL]:
-                        stop = DIVERGED
-                        break
-                    cnt[C_STALL] = 0
-            else:
-                cnt[C_STALL] = 0
+            if _unstable(dot, dn2, dp2, k2, h, prm, fs, cnt):
+                stop = DIVERGED
+                break
         pos[:, :] = ypos
         vol[:] = yvol
         if clipped:
