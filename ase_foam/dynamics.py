@@ -308,7 +308,7 @@ class RipeningDynamics(MolecularDynamics):
         prm[I.P_RTOL] = self.rtol
         prm[I.P_MAXDISP] = self.max_disp
         prm[I.P_OSC] = 12
-        prm[I.P_CGTOL] = 1e-10
+        prm[I.P_CGTOL] = 1e-6  # relative residual: far below the O(dt^2) local error, 1.6x fewer iterations than 1e-10
         prm[I.P_CGMAX] = 500
         prm[I.P_HALFH] = self.box.min_height / 2.0
         prm[I.P_DTMIN] = 1e-12 * max(self.xi, 1e-3)
@@ -433,8 +433,8 @@ class RipeningDynamics(MolecularDynamics):
         return not self.terminated
 
     def _next_frame_time(self) -> float:
-        if self._writer is None and self._logfile is None:
-            return np.inf
+        # adaptive runs always return to Python once per frame_dt, with or
+        # without frames: the stability cap on the step is re-estimated there
         k = math.floor(self.get_time() / self.frame_dt + 1e-9) + 1
         return k * self.frame_dt
 

@@ -446,10 +446,15 @@ def charts(records: list[dict], smap: list[dict]) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--quick", action="store_true", help="the < 10 minute check (N = 250, t = 10)")
+    parser.add_argument("--medium", action="store_true", help="N = 250, 2 seeds, t = 25 (~25 minutes); the charted run")
     parser.add_argument("--processes", type=int, default=2)
     args = parser.parse_args()
+    global HORIZONS
     if args.quick:
+        n, seeds, t_end, t_window, frame_dt = 250, [0, 1], 10.0, 3.0, 0.5
+        HORIZONS = (0.1, 0.3, 1.0)
+    elif args.medium:
         n, seeds, t_end, t_window, frame_dt = 250, [0, 1], 25.0, 5.0, 0.5
     else:
         n, seeds, t_end, t_window, frame_dt = 1000, [0, 1, 2, 3], 200.0, 50.0, 0.5
@@ -460,17 +465,20 @@ def main() -> None:
         print("stability map done", flush=True)
         records = speed_accuracy(n, seeds, t_end, t_window, frame_dt, args.quick, pool)
         cost = stresses_cost(n, pool)
-    command = "python benchmarks/speed_accuracy.py" + (" --quick" if args.quick else "")
-    write_json("speed_accuracy.json", records)
+    mode = "--quick" if args.quick else "--medium" if args.medium else ""
+    command = f"python benchmarks/speed_accuracy.py {mode}".strip()
+    suffix = "_quick" if args.quick else ""  # the quick check never overwrites the charted results
+    write_json(f"speed_accuracy{suffix}.json", records)
     write_json(
-        "stability_map.json",
+        f"stability_map{suffix}.json",
         {"command": command, "machine": machine(), "map": smap, "stresses_cost": cost, "wall_s": time.time() - t0},
     )
-    table = rules(records)
-    data = Path(__file__).parent.parent / "ase_foam" / "data"
-    data.mkdir(exist_ok=True)
-    (data / "integrator_rules.json").write_text(json.dumps({"command": command, "n": n, "rules": table}, indent=1))
-    charts(records, smap)
+    if not args.quick:
+        table = rules(records)
+        data = Path(__file__).parent.parent / "ase_foam" / "data"
+        data.mkdir(exist_ok=True)
+        (data / "integrator_rules.json").write_text(json.dumps({"command": command, "n": n, "rules": table}, indent=1))
+        charts(records, smap)
     print(f"done in {time.time() - t0:.0f} s")
 
 

@@ -6,10 +6,12 @@ figures. Scales:
 
 * ``quick``: seconds per run (CI keeps the examples alive with it);
 * ``laptop`` (default): N = 300, 2 seeds, xi = 1e-3, 1e-2, 1e-1 and QR,
-  t = 160; about 6 minutes on 2 cores;
+  t = 160; the runs take about 6 minutes on 2 cores, all twelve figures
+  about 9;
 * ``paper``: N = 1000, 4 seeds, xi = 1e-4 .. 1 and QR, t = 600, frames every
-  time unit: the paper's set-up; about two days on 2 cores (xi = 1e-4 alone
-  needs 6e7 Euler steps per run), hours on a cluster with ``--scheduler``.
+  time unit: the paper's set-up; about half a day on 2 cores (each xi = 1e-4
+  run needs 6e7 Euler steps, ~2.6 h on one core), an hour on a cluster with
+  ``--scheduler``.
 """
 
 from __future__ import annotations

@@ -52,8 +52,8 @@ def main():
         f"(N = {c['n']}, {len(c['seeds'])} seeds, xi = {', '.join(f'{x:g}' for x in c['xis'])}, t up to {c['t_end']:g}, "
         f"analysis window t > {c['t_min']:g}). Regenerate with "
         "`for f in examples/fig_*.py; do python $f --scale laptop; done && python examples/make_gallery.py` "
-        "(about 8 minutes on 2 cores; the runs are shared, see `examples/campaign.py`). `--scale paper` is the "
-        "paper's set-up (N = 1000, 4 seeds, xi = 1e-4 .. 1, t = 600): about two days on 2 cores, dominated by "
+        "(about 9 minutes on 2 cores; the runs are shared, see `examples/campaign.py`). `--scale paper` is the "
+        "paper's set-up (N = 1000, 4 seeds, xi = 1e-4 .. 1, t = 600): about half a day on 2 cores, dominated by "
         "xi = 1e-4 (6e7 Euler steps per run).",
         "",
         '!!! note "What the laptop scale can and cannot show"',
