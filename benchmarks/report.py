@@ -308,6 +308,32 @@ def misc_section(lines):
         ]
 
 
+def auto_section() -> None:
+    """Write the auto-integrator rule table into docs/integrators.md (between the markers)."""
+    import sys
+
+    sys.path.insert(0, str(HERE.parent))
+    from ase_foam.autoselect import choose_integrator, load_rules
+
+    rules = load_rules.__wrapped__() if hasattr(load_rules, "__wrapped__") else load_rules()
+    if not rules.get("rules"):
+        return
+    lines = [f"Rules measured by `{rules.get('command')}` (N = {rules.get('n')}); the cheapest method whose measured "
+             "errors are below `rtol` and whose long-run observables agree with the paper's Euler within the seed "
+             "error bars, at the nearest measured xi:", "",
+             "| xi | rtol | chosen | dt | why |", "|---|---|---|---|---|"]
+    for xi in sorted({r["xi"] for r in rules["rules"]}):
+        for rtol in (1e-3, 1e-5):
+            c = choose_integrator(xi, rules.get("n", 1000), rtol, rules=rules)
+            lines.append(f"| {xi:g} | {rtol:g} | {c.method}{f' (rtol {c.rtol:g})' if c.rtol else ''} | "
+                         f"{fmt(c.dt)} | {c.reason} |")
+    path = HERE.parent / "docs" / "integrators.md"
+    text = path.read_text()
+    start, end = "<!-- auto:start -->", "<!-- auto:end -->"
+    i, j = text.index(start) + len(start), text.index(end)
+    path.write_text(text[:i] + "\n" + "\n".join(lines) + "\n" + text[j:])
+
+
 def main():
     lines = [
         "# Benchmarks",
@@ -328,6 +354,7 @@ def main():
         lines += [extra.read_text()]
     OUT.write_text("\n".join(x for x in lines if x is not None))
     print(f"wrote {OUT}")
+    auto_section()
 
 
 if __name__ == "__main__":

@@ -376,46 +376,48 @@ def charts(records: list[dict], smap: list[dict]) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import LogFormatterSciNotation, LogLocator, NullFormatter
 
-    fig, axes = plt.subplots(2, 4, figsize=(17, 7.5), sharey="row")
+    fig, axes = plt.subplots(2, 4, figsize=(17, 7.5))
     colors = {"euler": "C0", "heun": "C1", "rk4": "C2", "bs23": "C3", "ros1": "C5", "ros2": "C4"}
     for col, xi in enumerate(XIS):
+        paper = next((r for r in records if r["xi"] == xi and r.get("paper_choice")), None)
         for row, key in enumerate(("short_horizon", "mean_energy")):
             ax = axes[row, col]
             for method, color in colors.items():
-                sel = [
-                    r
-                    for r in records
-                    if r["xi"] == xi
-                    and r["method"] == method
-                    and not r.get("reference")
-                    and r["errors"].get(key) is not None
-                ]
+                sel = [r for r in records if r["xi"] == xi and r["method"] == method and not r.get("reference")
+                       and r["errors"].get(key) is not None and not (row == 1 and r.get("paper_choice"))]
                 if not sel:
                     continue
                 sel.sort(key=lambda r: r["wall_per_time"])
                 x = [r["wall_per_time"] for r in sel]
                 y = [max(r["errors"][key], 1e-16) for r in sel]
-                ax.loglog(x, y, "o-", color=color, label=method, ms=4)
-                for r in sel:
-                    if r.get("paper_choice"):
-                        ax.plot(
-                            r["wall_per_time"],
-                            max(r["errors"][key], 1e-16),
-                            "*",
-                            ms=14,
-                            color="k",
-                            zorder=5,
-                            label="paper (euler, dt = xi/10)" if col == 0 else None,
-                        )
+                ax.loglog(x, y, "-", color=color, label=method, lw=1)
+                for r, xx, yy in zip(sel, x, y, strict=True):
+                    failed = any(s.startswith("failed") for s in r["status"])
+                    ax.plot(xx, yy, "x" if failed else "o", color=color, ms=6 if failed else 4)
+            if paper is not None:
+                if row == 0 and paper["errors"].get("short_horizon") is not None:
+                    ax.plot(paper["wall_per_time"], paper["errors"]["short_horizon"], "*", ms=15, color="k", zorder=5,
+                            label="paper: euler, dt = xi/10")
+                else:  # the paper's run is the long-run reference: mark its cost
+                    ax.axvline(paper["wall_per_time"], color="k", ls=":", lw=1, label="paper's cost" if col == 0 else None)
             ax.set_title(f"xi = {xi:g}" if row == 0 else "", fontsize=10)
             if col == 0:
-                ax.set_ylabel("short-horizon error (mean radii)" if row == 0 else "rel. error of mean U/N")
+                ax.set_ylabel("short-horizon error (mean radii)" if row == 0 else "rel. error of mean U/N vs paper")
             if row == 1:
-                ax.set_xlabel("wall seconds per unit of simulated time")
-            ax.grid(True, which="both", alpha=0.2)
-    handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="upper center", ncol=7, frameon=False)
+                ax.set_xlabel("wall s per unit simulated time (x: run failed)")
+            ax.xaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0), numticks=12))
+            ax.xaxis.set_major_formatter(LogFormatterSciNotation(labelOnlyBase=False))
+            ax.xaxis.set_minor_formatter(NullFormatter())
+            ax.grid(True, which="major", alpha=0.25)
+    handles, labels = [], []
+    for ax in axes.ravel():
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    fig.legend(handles, labels, loc="upper center", ncol=8, frameon=False)
     fig.tight_layout(rect=(0, 0, 1, 0.95))
     DOCS_IMG.mkdir(parents=True, exist_ok=True)
     fig.savefig(DOCS_IMG / "speed_accuracy.png", dpi=110)
@@ -424,17 +426,9 @@ def charts(records: list[dict], smap: list[dict]) -> None:
     fig, ax = plt.subplots(figsize=(6, 4.2))
     for method, color in (("euler", "C0"), ("heun", "C1"), ("rk4", "C2")):
         sel = sorted((r for r in smap if r["method"] == method), key=lambda r: r["xi"])
-        ax.loglog(
-            [r["xi"] for r in sel],
-            [r["predicted_dt"] for r in sel],
-            "--",
-            color=color,
-            label=f"{method}: c xi / lambda_max",
-        )
+        ax.loglog([r["xi"] for r in sel], [r["predicted_dt"] for r in sel], "--", color=color, label=f"{method}: c xi / lambda_max")
         meas = [r for r in sel if r["measured_dt"]]
-        ax.loglog(
-            [r["xi"] for r in meas], [r["measured_dt"] for r in meas], "o", color=color, label=f"{method}: measured"
-        )
+        ax.loglog([r["xi"] for r in meas], [r["measured_dt"] for r in meas], "o", color=color, label=f"{method}: measured")
     ax.loglog(XIS, [paper_dt(x) for x in XIS], "k*-", label="paper's dt")
     ax.set(xlabel="xi", ylabel="largest stable dt")
     ax.legend(fontsize=7, frameon=False)
@@ -449,7 +443,12 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="the < 10 minute check (N = 250, t = 10)")
     parser.add_argument("--medium", action="store_true", help="N = 250, 2 seeds, t = 25 (~25 minutes); the charted run")
     parser.add_argument("--processes", type=int, default=2)
+    parser.add_argument("--chart-only", action="store_true", help="redraw the charts from the saved results")
     args = parser.parse_args()
+    if args.chart_only:
+        charts(json.loads((RESULTS / "speed_accuracy.json").read_text()),
+               json.loads((RESULTS / "stability_map.json").read_text())["map"])
+        return
     global HORIZONS
     if args.quick:
         n, seeds, t_end, t_window, frame_dt = 250, [0, 1], 10.0, 3.0, 0.5

@@ -8,6 +8,8 @@ figures. Scales:
 * ``laptop`` (default): N = 300, 2 seeds, xi = 1e-3, 1e-2, 1e-1 and QR,
   t = 160; the runs take about 6 minutes on 2 cores, all twelve figures
   about 9;
+* ``medium``: the paper's N = 1000, 4 seeds and analysis window t > 180 for
+  xi = 1e-3 .. 1e-1 (t = 500) and a short QR run; about an hour on 2 cores;
 * ``paper``: N = 1000, 4 seeds, xi = 1e-4 .. 1 and QR, t = 600, frames every
   time unit: the paper's set-up; about half a day on 2 cores (each xi = 1e-4
   run needs 6e7 Euler steps, ~2.6 h on one core), an hour on a cluster with
@@ -54,6 +56,20 @@ SCALES = {
         rq=20,
         scramble_at=100.0,
         t_after=160.0,
+    ),
+    "medium": dict(
+        n=1000,
+        seeds=[0, 1, 2, 3],
+        xis=[1e-3, 1e-2, 1e-1],
+        t_end=500.0,
+        frame_dt=1.0,
+        t_min=180.0,
+        qr_dt=0.2,
+        qr_t=120.0,
+        is_every=20,
+        rq=5,
+        scramble_at=300.0,
+        t_after=500.0,
     ),
     "paper": dict(
         n=1000,
