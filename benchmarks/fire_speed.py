@@ -23,6 +23,7 @@ what ase.optimize.FIRE and JAX-MD implement; ASE's whole-step cap is lifted).
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -135,7 +136,7 @@ def jax_fire(atoms, steps, chunk=500) -> dict | None:
         return jax.lax.fori_loop(0, chunk, body, (st, nb))
 
     state = init_fn(R, neighbor=nbrs)
-    done, t_compile = 0, None
+    done, t_compile, extra, overflows = 0, None, 0, 0
     t0 = time.perf_counter()
     while done < steps:
         new_state, new_nbrs = run_chunk(state, nbrs)
@@ -143,8 +144,15 @@ def jax_fire(atoms, steps, chunk=500) -> dict | None:
         if t_compile is None:
             t_compile = time.perf_counter() - t0
             t0 = time.perf_counter()
-        if bool(new_nbrs.did_buffer_overflow):  # results would be silently wrong: reallocate and redo
-            nbrs = neighbor_fn.allocate(state.position)
+        if bool(new_nbrs.did_buffer_overflow):
+            # results would be silently wrong: redo the chunk with more room. The room must grow:
+            # a list sized for the chunk's start can overflow again as the packing relaxes. The
+            # new shape costs a recompilation, timed as compilation, not as steps.
+            overflows += 1
+            extra = max(16, 2 * extra)
+            nbrs = neighbor_fn.allocate(state.position, extra_capacity=extra)
+            t_compile = None
+            t0 = time.perf_counter()
             continue
         state, nbrs = new_state, new_nbrs
         done += chunk
@@ -161,7 +169,25 @@ def jax_fire(atoms, steps, chunk=500) -> dict | None:
         "U_per_bubble": e / len(atoms),
         "max_force": float(np.linalg.norm(f, axis=1).max()),
         "list_entries_per_bubble": int(nbrs.idx.shape[1]),
+        "list_overflows": overflows,
     }
+
+
+PARTIAL = Path(__file__).parent / "results" / "fire_speed_partial.jsonl"
+
+
+def cached(key: str, fn):
+    """One measurement, kept in a JSON-lines file so that a killed run resumes where it stopped."""
+    if PARTIAL.exists():
+        for line in PARTIAL.read_text().splitlines():
+            rec = json.loads(line)
+            if rec["key"] == key:
+                return rec["value"]
+    value = fn()
+    PARTIAL.parent.mkdir(parents=True, exist_ok=True)
+    with PARTIAL.open("a") as fh:
+        fh.write(json.dumps({"key": key, "value": value}, default=float) + "\n")
+    return value
 
 
 def main() -> None:
@@ -173,20 +199,24 @@ def main() -> None:
     speed = []
     for n, ss in seeds.items():
         for s in ss:
-            r = ours(start(n, s))
+            r = dict(cached(f"ours/{n}/{s}", lambda n=n, s=s: ours(start(n, s))))
             r.update(code="ase_foam", n=n, seed=s)
             print(r, flush=True)
             speed.append(r)
         if not list(ss):
             continue
         peer_steps = 2000 if n == 1000 else 300
-        r = ase_fire(start(n, 0), peer_steps)
+        r = dict(cached(f"ase/{n}/0", lambda n=n, k=peer_steps: ase_fire(start(n, 0), k)))
         r.update(code="ase.optimize.FIRE", n=n, seed=0)
         print(r, flush=True)
         speed.append(r)
         if not args.no_jax:
-            r = jax_fire(start(n, 0), peer_steps if n == 1000 else 500)
+            # at N = 1e4 a JAX-MD step from a random start costs seconds (every step rebuilds its
+            # dense list): 100 steps in chunks of 50 time it well enough
+            k, chunk = (peer_steps, 500) if n == 1000 else (100, 50)
+            r = cached(f"jax/{n}/0", lambda n=n, k=k, c=chunk: jax_fire(start(n, 0), k, chunk=c))
             if r:
+                r = dict(r)
                 r.update(code="jax_md.fire_descent", n=n, seed=0)
                 print(r, flush=True)
                 speed.append(r)
@@ -194,13 +224,20 @@ def main() -> None:
     from scipy.stats import ks_2samp
 
     agree = {"ase_foam": [], "ase": [], "jax_md": []}
+    jax_reached = []
     for s in range(4 if args.quick else 10):
-        agree["ase_foam"].append(ours(start(250, 100 + s))["U_per_bubble"])
-        agree["ase"].append(ase_fire(start(250, 100 + s), 400_000)["U_per_bubble"])
+        agree["ase_foam"].append(cached(f"ours/250/{100 + s}", lambda s=s: ours(start(250, 100 + s)))["U_per_bubble"])
+        agree["ase"].append(
+            cached(f"ase/250/{100 + s}", lambda s=s: ase_fire(start(250, 100 + s), 400_000))["U_per_bubble"]
+        )
         if not args.no_jax:
-            r = jax_fire(start(250, 100 + s), 400_000)
+            # JAX-MD's fire_descent with these parameters creeps towards fmax = 1e-10 far more slowly
+            # than the other two (an uncapped start ran over 10 minutes, against ~8,000 steps for ours
+            # and ASE's), so it is capped and its final max |F| is kept for the report.
+            r = cached(f"jax/250/{100 + s}", lambda s=s: jax_fire(start(250, 100 + s), 30_000))
             if r:
                 agree["jax_md"].append(r["U_per_bubble"])
+                jax_reached.append({"steps": r["steps"], "max_force": r["max_force"]})
         print({k: v[-1] for k, v in agree.items() if v}, flush=True)
     tests = {}
     for a, b in (("ase_foam", "ase"), ("ase_foam", "jax_md"), ("ase", "jax_md")):
@@ -217,9 +254,11 @@ def main() -> None:
         "speed": speed,
         "U_IS_per_bubble": agree,
         "agreement": tests,
+        "jax_md_reached": jax_reached,
     }
     print(tests)
     print("wrote", write_json("fire_speed.json", payload))
+    PARTIAL.unlink(missing_ok=True)
 
 
 if __name__ == "__main__":

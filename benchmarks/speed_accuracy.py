@@ -2,7 +2,8 @@
 
 Usage::
 
-    python benchmarks/speed_accuracy.py --quick      # N = 250, 2 seeds, t = 25  (< 10 min on 2 cores)
+    python benchmarks/speed_accuracy.py --quick      # N = 250, 2 seeds, t = 10  (< 10 min on 2 cores)
+    python benchmarks/speed_accuracy.py --medium     # N = 250, 2 seeds, t = 25  (~25 min; the charted run)
     python benchmarks/speed_accuracy.py              # N = 1000, 4 seeds, t = 200 (hours; see docs/benchmarks.md)
 
 For xi in {1e-4, 1e-3, 1e-2, 1e-1} every integrator runs from the same
@@ -385,8 +386,15 @@ def charts(records: list[dict], smap: list[dict]) -> None:
         for row, key in enumerate(("short_horizon", "mean_energy")):
             ax = axes[row, col]
             for method, color in colors.items():
-                sel = [r for r in records if r["xi"] == xi and r["method"] == method and not r.get("reference")
-                       and r["errors"].get(key) is not None and not (row == 1 and r.get("paper_choice"))]
+                sel = [
+                    r
+                    for r in records
+                    if r["xi"] == xi
+                    and r["method"] == method
+                    and not r.get("reference")
+                    and r["errors"].get(key) is not None
+                    and not (row == 1 and r.get("paper_choice"))
+                ]
                 if not sel:
                     continue
                 sel.sort(key=lambda r: r["wall_per_time"])
@@ -398,10 +406,19 @@ def charts(records: list[dict], smap: list[dict]) -> None:
                     ax.plot(xx, yy, "x" if failed else "o", color=color, ms=6 if failed else 4)
             if paper is not None:
                 if row == 0 and paper["errors"].get("short_horizon") is not None:
-                    ax.plot(paper["wall_per_time"], paper["errors"]["short_horizon"], "*", ms=15, color="k", zorder=5,
-                            label="paper: euler, dt = xi/10")
+                    ax.plot(
+                        paper["wall_per_time"],
+                        paper["errors"]["short_horizon"],
+                        "*",
+                        ms=15,
+                        color="k",
+                        zorder=5,
+                        label="paper: euler, dt = xi/10",
+                    )
                 else:  # the paper's run is the long-run reference: mark its cost
-                    ax.axvline(paper["wall_per_time"], color="k", ls=":", lw=1, label="paper's cost" if col == 0 else None)
+                    ax.axvline(
+                        paper["wall_per_time"], color="k", ls=":", lw=1, label="paper's cost" if col == 0 else None
+                    )
             ax.set_title(f"xi = {xi:g}" if row == 0 else "", fontsize=10)
             if col == 0:
                 ax.set_ylabel("short-horizon error (mean radii)" if row == 0 else "rel. error of mean U/N vs paper")
@@ -426,9 +443,17 @@ def charts(records: list[dict], smap: list[dict]) -> None:
     fig, ax = plt.subplots(figsize=(6, 4.2))
     for method, color in (("euler", "C0"), ("heun", "C1"), ("rk4", "C2")):
         sel = sorted((r for r in smap if r["method"] == method), key=lambda r: r["xi"])
-        ax.loglog([r["xi"] for r in sel], [r["predicted_dt"] for r in sel], "--", color=color, label=f"{method}: c xi / lambda_max")
+        ax.loglog(
+            [r["xi"] for r in sel],
+            [r["predicted_dt"] for r in sel],
+            "--",
+            color=color,
+            label=f"{method}: c xi / lambda_max",
+        )
         meas = [r for r in sel if r["measured_dt"]]
-        ax.loglog([r["xi"] for r in meas], [r["measured_dt"] for r in meas], "o", color=color, label=f"{method}: measured")
+        ax.loglog(
+            [r["xi"] for r in meas], [r["measured_dt"] for r in meas], "o", color=color, label=f"{method}: measured"
+        )
     ax.loglog(XIS, [paper_dt(x) for x in XIS], "k*-", label="paper's dt")
     ax.set(xlabel="xi", ylabel="largest stable dt")
     ax.legend(fontsize=7, frameon=False)
@@ -446,8 +471,10 @@ def main() -> None:
     parser.add_argument("--chart-only", action="store_true", help="redraw the charts from the saved results")
     args = parser.parse_args()
     if args.chart_only:
-        charts(json.loads((RESULTS / "speed_accuracy.json").read_text()),
-               json.loads((RESULTS / "stability_map.json").read_text())["map"])
+        charts(
+            json.loads((RESULTS / "speed_accuracy.json").read_text()),
+            json.loads((RESULTS / "stability_map.json").read_text())["map"],
+        )
         return
     global HORIZONS
     if args.quick:

@@ -153,16 +153,35 @@ def specs(scale: str) -> list[RunSpec]:
     return runs
 
 
-def campaign(scale: str, scheduler: str | None = None, workers: int | None = None) -> Study:
-    """Run (or reuse) every simulation of a scale; returns the Study (folders via ``study.folder(spec)``)."""
-    study = Study(specs(scale), HERE / "_runs" / scale, name=f"figures-{scale}", retries=2)
+# the run a protocol reads its starting frames from
+SOURCE_OF = {"is": "ripen", "scramble": "ripen", "rq": "qr"}
+
+
+def campaign(
+    scale: str,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    needs: tuple[str, ...] | None = None,
+) -> Study:
+    """Run (or reuse) the simulations of a scale; returns the Study (folders via ``study.folder(spec)``).
+
+    ``needs`` names the protocols a figure reads (their source runs come along); a figure that
+    draws only ripening runs does not pay for the quenches and scrambles of the others. None runs
+    everything. Runs are shared between figures through their parameter-derived ids.
+    """
+    runs = specs(scale)
+    if needs is not None:
+        wanted = set(needs) | {SOURCE_OF[p] for p in needs if p in SOURCE_OF}
+        runs = [r for r in runs if r.protocol in wanted]
+    study = Study(runs, HERE / "_runs" / scale, name=f"figures-{scale}", retries=2)
     study.directory.mkdir(parents=True, exist_ok=True)
     (study.directory / "study.json").write_text(
         json.dumps(
             {
                 "name": study.name,
                 "retries": 2,
-                "runs": [{"protocol": r.protocol, "params": r.params} for r in study.runs],
+                # the whole campaign, so that `ase-foam study status` shows what is still to run
+                "runs": [{"protocol": r.protocol, "params": r.params} for r in specs(scale)],
             },
             default=str,
         )

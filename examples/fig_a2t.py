@@ -16,7 +16,7 @@ from ase_foam.analysis import Coordination  # noqa: E402
 def main():
     args = parser(__doc__).parse_args()
     c = SCALES[args.scale]
-    study = campaign(args.scale, args.scheduler, args.workers)
+    study = campaign(args.scale, args.scheduler, args.workers, needs=("ripen", "qr"))
     fig, ax = plt.subplots(figsize=(6, 4.5))
     ins = ax.inset_axes([0.58, 0.12, 0.38, 0.35])
     colors = plt.cm.viridis(np.linspace(0, 0.85, len(c["xis"])))

@@ -18,7 +18,7 @@ from ase_foam.analysis import EnergyDrops, FoamTrajectory, relative_changes  # n
 def main():
     args = parser(__doc__).parse_args()
     c = SCALES[args.scale]
-    study = campaign(args.scale, args.scheduler, args.workers)
+    study = campaign(args.scale, args.scheduler, args.workers, needs=("ripen", "is"))
     xis = c["xis"]
     colors = plt.cm.viridis(np.linspace(0, 0.85, len(xis)))
     fig = plt.figure(figsize=(13, 7))

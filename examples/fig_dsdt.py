@@ -19,7 +19,7 @@ from ase_foam.analysis import PathMSD, fit_power_law  # noqa: E402
 def main():
     args = parser(__doc__).parse_args()
     c = SCALES[args.scale]
-    study = campaign(args.scale, args.scheduler, args.workers)
+    study = campaign(args.scale, args.scheduler, args.workers, needs=("ripen",))
     fig, ax = plt.subplots(figsize=(5.5, 4.2))
     colors = plt.cm.viridis(np.linspace(0, 0.85, len(c["xis"])))
     rows = {}

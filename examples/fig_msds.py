@@ -18,7 +18,7 @@ from ase_foam.analysis.plotting import eye_guide  # noqa: E402
 def main():
     args = parser(__doc__).parse_args()
     c = SCALES[args.scale]
-    study = campaign(args.scale, args.scheduler, args.workers)
+    study = campaign(args.scale, args.scheduler, args.workers, needs=("ripen",))
     fig, (ax_a, ax_b) = plt.subplots(2, 1, figsize=(5.2, 7.5))
     inset = ax_b.inset_axes([0.6, 0.1, 0.37, 0.33])
     colors = plt.cm.viridis(np.linspace(0, 0.85, len(c["xis"])))

@@ -15,7 +15,7 @@ from ase_foam.analysis import BubbleMSD, StrainMSD, StressMSD, fit_power_law  # 
 def main():
     args = parser(__doc__).parse_args()
     c = SCALES[args.scale]
-    study = campaign(args.scale, args.scheduler, args.workers)
+    study = campaign(args.scale, args.scheduler, args.workers, needs=("ripen",))
     xis = [c["xis"][0], c["xis"][-1]]
     fig, axes = plt.subplots(2, 2, figsize=(10, 7.5))
     rows = {}

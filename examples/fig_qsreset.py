@@ -35,7 +35,7 @@ def scrambled_qr(qr_traj, out, t_s, t_end, dt):
 def main():
     args = parser(__doc__).parse_args()
     c = SCALES[args.scale]
-    study = campaign(args.scale, args.scheduler, args.workers)
+    study = campaign(args.scale, args.scheduler, args.workers, needs=("qr",))
     qr_traj = find(study, "qr", seed=c["seeds"][0]) / "run.traj"
     t_s = 0.5 * c["qr_t"]
     scr = scrambled_qr(qr_traj, qr_traj.parent / "scrambled.traj", t_s, c["qr_t"], c["qr_dt"])

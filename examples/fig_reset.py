@@ -19,7 +19,7 @@ from ase_foam.analysis import Coordination, FoamTrajectory  # noqa: E402
 def main():
     args = parser(__doc__).parse_args()
     c = SCALES[args.scale]
-    study = campaign(args.scale, args.scheduler, args.workers)
+    study = campaign(args.scale, args.scheduler, args.workers, needs=("ripen", "scramble"))
     fig, (ax_a, ax_b) = plt.subplots(2, 1, figsize=(6, 7.5), sharex=True)
     colors = plt.cm.viridis(np.linspace(0, 0.85, len(c["xis"])))
     rows = {}

@@ -22,7 +22,7 @@ from ase_foam.protocols import random_quench  # noqa: E402
 def main():
     args = parser(__doc__).parse_args()
     c = SCALES[args.scale]
-    study = campaign(args.scale, args.scheduler, args.workers)
+    study = campaign(args.scale, args.scheduler, args.workers, needs=("qr", "rq"))
     qr_folder = find(study, "qr", seed=c["seeds"][0])
     rq_folder = find(study, "rq")
     qr_frames = fio.read(qr_folder / "run.traj", ":")

@@ -21,7 +21,7 @@ from ase_foam.analysis import FoamTrajectory  # noqa: E402
 def main():
     args = parser(__doc__).parse_args()
     c = SCALES[args.scale]
-    study = campaign(args.scale, args.scheduler, args.workers)
+    study = campaign(args.scale, args.scheduler, args.workers, needs=("ripen", "is"))
     xis = c["xis"][-2:]
     fig, axes = plt.subplots(len(xis), 1, figsize=(6, 3.2 * len(xis)), squeeze=False)
     rows = {}
