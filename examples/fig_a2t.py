@@ -37,7 +37,7 @@ def main():
     ax.set(xlabel="t", ylabel=r"$\langle a\rangle^2$", title="radius evolution")
     ax.legend(fontsize=8, frameon=False)
     ins.set_title("std(a)/<a>", fontsize=7)
-    ins.tick_params(labelsize=6)
+    ins.tick_params(which="both", labelsize=6)
     fig.tight_layout()
     save(fig, args.out, "fig_a2t.png")
     report("fig_a2t", args.scale, rows)

@@ -12,7 +12,7 @@ import numpy as np  # noqa: E402
 from campaign import PAPER, SCALES, campaign, parser, report, ripen_paths, save  # noqa: E402
 
 from ase_foam.analysis import StrainMSD, StressMSD, mason_modulus  # noqa: E402
-from ase_foam.analysis.plotting import eye_guide  # noqa: E402
+from ase_foam.analysis.plotting import eye_guide, plain_log_ticks  # noqa: E402
 
 
 def main():
@@ -47,7 +47,8 @@ def main():
     ax_b.set_title("(b) stress MSD; inset |G*(w)| (Mason)", fontsize=9)
     inset.set_xlabel(r"$\omega$", fontsize=7)
     inset.set_ylabel(r"$|G^*|$", fontsize=7)
-    inset.tick_params(labelsize=6)
+    inset.tick_params(which="both", labelsize=6)
+    plain_log_ticks(inset)
     fig.tight_layout()
     save(fig, args.out, "fig_msds.png")
     report("fig_msds", args.scale, rows)

@@ -42,7 +42,7 @@ def main():
         ins.semilogx(sl[:, 0], sl[:, 1], "ko-", ms=3)
     ins.set_xlabel("De", fontsize=7)
     ins.set_ylabel("slope", fontsize=7)
-    ins.tick_params(labelsize=6)
+    ins.tick_params(which="both", labelsize=6)
     ax_a.set(xlabel=r"$\omega$", ylabel=r"$|J(\omega)|$", title="(a) creep compliance")
     ax_a.legend(fontsize=8, frameon=False)
     ax_b.set(xlabel=r"$\omega$", ylabel=r"$|G^*(\omega)|$", title="(b) dynamic modulus")

@@ -39,12 +39,27 @@ CAPTIONS = {
 }
 
 
+def _fmt(x) -> str:
+    return f"{x:.3g}" if isinstance(x, float) else str(x)
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--scale", default="laptop")
+    p.add_argument("--scale", default="laptop", help="the scale of the committed figures")
+    p.add_argument(
+        "--also",
+        nargs="*",
+        default=["medium"],
+        help="larger scales whose numbers (where recorded) join the tables as extra columns",
+    )
     args = p.parse_args()
     c = SCALES[args.scale]
     numbers = json.loads((HERE / "_runs" / args.scale / "numbers.json").read_text())
+    extra = {}
+    for scale in args.also:
+        path = HERE / "_runs" / scale / "numbers.json"
+        if path.exists():
+            extra[scale] = json.loads(path.read_text())
     lines = [
         "# Figure gallery",
         "",
@@ -61,19 +76,36 @@ def main():
         "    the inherent structures at large xi; mean energy rising with xi; Delta s proportional to tau; scrambles",
         "    that leave QR statistics unchanged while viscous foams recover slowly. The *exponents* need the paper's",
         "    scale: with 110 time units of window the statistics cut stops the MSDs at tau ~ 3, still in the ballistic",
-        "    regime (exponents near 2), where the paper's exponents (1.36, 0.88) come from lags up to ~100.",
+        "    regime (exponents near 2); the paper's exponents (1.36, 0.88) are those of the quasistatic and",
+        "    xi = 1e-4 limit, fitted at lags up to ~10.",
         "",
     ]
+    for scale in extra:
+        e = SCALES[scale]
+        lines += [
+            f"Figures drawn from ripening runs alone were also made at the **{scale}** scale (N = {e['n']}, "
+            f"{len(e['seeds'])} seeds, xi = {', '.join(f'{x:g}' for x in e['xis'])}, t up to {e['t_end']:g} or until "
+            f"the two largest bubbles span half the box, as in the paper; window t > {e['t_min']:g}): their numbers "
+            f"are the *{scale}* column and their pictures are in `docs/img/{scale}/`. Command: "
+            f"`for f in msds stress_msds rheology dsdt dr2a msdsai; do python examples/fig_$f.py --scale {scale} "
+            f"--out docs/img/{scale}; done` (30 minutes on 2 cores).",
+            "",
+        ]
     for name, (title, caption) in CAPTIONS.items():
         lines += [f"## {title}", "", caption, "", f"![{title}](img/{name}.png)", ""]
         rows = numbers.get(name, {})
+        scales = [s for s in extra if name in extra[s]]
         if rows:
-            lines += ["| quantity | ours | paper |", "|---|---|---|"]
+            head = " | ".join([f"ours ({args.scale})"] + [f"ours ({s})" for s in scales])
+            lines += [f"| quantity | {head} | paper |", "|---" * (2 + len(scales)) + "|---|"]
             for key, v in rows.items():
-                ours = v["ours"]
-                ours = f"{ours:.3g}" if isinstance(ours, float) else str(ours)
-                lines.append(f"| {key} | {ours} | {v['paper']} |")
+                cells = [_fmt(v["ours"])] + [_fmt(extra[s][name].get(key, {}).get("ours", "-")) for s in scales]
+                lines.append(f"| {key} | {' | '.join(cells)} | {v['paper']} |")
             lines.append("")
+        for scale in scales:
+            if (HERE.parent / "docs" / "img" / scale / f"{name}.png").exists():
+                lines.append(f"At the {scale} scale: [{name}.png](img/{scale}/{name}.png).")
+                lines.append("")
         lines.append(f"Command: `python examples/{name}.py --scale {args.scale}`")
         lines.append("")
     out = HERE.parent / "docs" / "gallery.md"

@@ -13,6 +13,24 @@ def _ax(ax):
     return ax
 
 
+def plain_log_ticks(ax) -> None:
+    """Label log axes with plain numbers (2, 3, 0.2) instead of 2x10^0 on spans under a decade.
+
+    Matplotlib labels minor ticks only when an axis spans less than about a decade, and then in
+    scientific notation, which crowds the short lag-time ranges these analyses often have. Call it
+    after the last ``loglog`` on ``ax`` (setting a log scale resets the formatters).
+    """
+    from matplotlib import ticker
+
+    class _Plain(ticker.LogFormatter):
+        def _num_to_string(self, x, vmin, vmax):  # noqa: ARG002 - matplotlib's signature
+            return f"{x:g}"
+
+    for axis, scale in ((ax.xaxis, ax.get_xscale()), (ax.yaxis, ax.get_yscale())):
+        if scale == "log":
+            axis.set_minor_formatter(_Plain(labelOnlyBase=False, minor_thresholds=(1, 0.4)))
+
+
 def eye_guide(ax, fit, label: str | None = None, color="k", offset: float = 1.6, **kwargs):
     """Draw a fitted power law over its fitted range, shifted up by ``offset`` for legibility."""
     x = np.logspace(np.log10(fit.xrange[0]), np.log10(fit.xrange[1]), 20)
@@ -38,6 +56,7 @@ def plot_msd(msd, ax=None, fit: bool = True, label: str | None = None, color=Non
     is_stress = isinstance(msd, StressMSD) if stress is None else stress
     ax.set_xlabel(r"lag time $\tau$")
     ax.set_ylabel(r"$\langle\Delta\sigma^2(\tau)\rangle$" if is_stress else r"$\langle\Delta r^2(\tau)\rangle$")
+    plain_log_ticks(ax)
     return ax
 
 
@@ -55,6 +74,7 @@ def plot_path(path, ax=None, stress: bool = False, fit: bool = True, label: str 
             pass
     ax.set_xlabel(r"contour length $\Delta s$")
     ax.set_ylabel(r"$\langle\Delta\sigma^2\rangle$" if stress else r"$\Delta R^2$")
+    plain_log_ticks(ax)
     return ax
 
 
@@ -63,6 +83,7 @@ def plot_modulus(omega, G_abs, ax=None, label: str | None = None, color=None):
     ax.loglog(omega, G_abs, "-", color=color, label=label)
     ax.set_xlabel(r"$\omega$")
     ax.set_ylabel(r"$|G^*(\omega)|$")
+    plain_log_ticks(ax)
     return ax
 
 
