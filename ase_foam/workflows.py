@@ -216,13 +216,15 @@ def report_figure(runs, strain, stress, path, drops, coord, filename) -> None:
     import matplotlib.pyplot as plt
 
     from .analysis import mason_modulus
+    from .analysis.plotting import plain_log_ticks
     from .plotting import snapshot
 
     fig, axes = plt.subplots(2, 4, figsize=(17, 8))
     ax = axes[0, 0]
     for k, r in enumerate(runs):
         ax.plot(r.times, r.energy / r.n_bubbles, lw=0.8, label=f"run {k}")
-    ax.set(xlabel="time t", ylabel="U / N", yscale="log", title="energy per bubble")
+    ax.set(xlabel="time t", ylabel="U / N", yscale="log")
+    ax.set_title("energy per bubble", fontsize=10)
     strain.plot(ax=axes[0, 1], color="C0")
     axes[0, 1].set_title(f"strain MSD (tau <= tau_max = {strain.results.tau_max:g})", fontsize=10)
     if stress is not None:
@@ -247,7 +249,8 @@ def report_figure(runs, strain, stress, path, drops, coord, filename) -> None:
     ax = axes[1, 2]
     for k in range(len(runs)):
         ax.plot(coord.results.time[k], coord.results.z_minus_zc[k], lw=0.8, color="C2")
-    ax.set(xlabel="time t", ylabel=r"$\langle z\rangle - z_c$", title="coordination")
+    ax.set(xlabel="time t", ylabel=r"$\langle z\rangle - z_c$")
+    ax.set_title("coordination (green) and mean radius squared", fontsize=10)
     ax2 = ax.twinx()
     for k in range(len(runs)):
         ax2.plot(coord.results.time[k], coord.results.a2[k], lw=0.8, color="C1")
@@ -256,6 +259,8 @@ def report_figure(runs, strain, stress, path, drops, coord, filename) -> None:
     last = read(runs[0].source, -1) if runs[0].source else None
     if last is not None:
         snapshot(last, ax=ax, color_by="coordination")
+    for a in axes.flat:
+        plain_log_ticks(a)
     fig.tight_layout()
     fig.savefig(filename, dpi=110)
     plt.close(fig)

@@ -14,17 +14,24 @@ def _ax(ax):
 
 
 def plain_log_ticks(ax) -> None:
-    """Label log axes with plain numbers (2, 3, 0.2) instead of 2x10^0 on spans under a decade.
+    """Readable minor-tick labels on log axes that span less than about a decade.
 
-    Matplotlib labels minor ticks only when an axis spans less than about a decade, and then in
-    scientific notation, which crowds the short lag-time ranges these analyses often have. Call it
-    after the last ``loglog`` on ``ax`` (setting a log scale resets the formatters).
+    Matplotlib labels minor ticks only on such short spans, as 2x10^0, 3x10^0, ..., which crowd
+    the short lag-time ranges these analyses often have. Values between 0.01 and 1e4 get plain
+    numbers (2, 3, 0.2); smaller or larger ones keep scientific notation but only at 2, 3 and 5.
+    Call it after the last ``loglog`` on ``ax`` (setting a log scale resets the formatters).
     """
     from matplotlib import ticker
 
-    class _Plain(ticker.LogFormatter):
-        def _num_to_string(self, x, vmin, vmax):  # noqa: ARG002 - matplotlib's signature
-            return f"{x:g}"
+    class _Plain(ticker.LogFormatterSciNotation):
+        def __call__(self, x, pos=None):
+            label = super().__call__(x, pos)
+            if not label or x <= 0:
+                return label
+            if 1e-2 <= x < 1e4:
+                return f"{x:g}"
+            mantissa = round(x / 10 ** np.floor(np.log10(x)), 6)
+            return label if mantissa in (1.0, 2.0, 3.0, 5.0) else ""
 
     for axis, scale in ((ax.xaxis, ax.get_xscale()), (ax.yaxis, ax.get_yscale())):
         if scale == "log":
@@ -95,4 +102,5 @@ def plot_drops(drops, ax=None, label: str | None = None, color=None):
         ax.loglog(r.bins, r.density, "o-", ms=3, color=color, label=label)
     ax.set_xlabel(r"$-\Delta U(\Delta t)/U(t)$")
     ax.set_ylabel("probability density")
+    plain_log_ticks(ax)
     return ax
