@@ -53,7 +53,8 @@ def main():
             ax.set_title(f"({'def'[k]}) xi = {xi:g}", fontsize=9)
             if k == 0:
                 ax.legend(fontsize=7, frameon=False)
-    ax_a.set(yscale="log", xlabel="t", ylabel=r"$-\Delta U(\Delta t=1)/U$", title="(a) energy drops")
+    ax_a.set(yscale="log", xlabel="t", ylabel=r"$-\Delta U(\Delta t=1)/U$")
+    ax_a.set_title("(a) energy drops", fontsize=9)
     ax_a.legend(fontsize=7, frameon=False, ncol=len(xis))
     ax_b.set_title("(b) distribution of drops", fontsize=9)
     m = np.array(means)
@@ -63,8 +64,8 @@ def main():
         yscale="log",
         xlabel=r"$\xi$",
         ylabel=r"$\langle U/N\rangle$",
-        title="(c) mean energy rises with xi",
     )
+    ax_c.set_title("(c) mean energy rises with xi", fontsize=9)
     rows["mean U/N increases with xi"] = (bool(np.all(np.diff(m[:, 1]) > 0)), "yes")
     ax_def[-1].set_xlabel("t")
     fig.tight_layout()

@@ -34,9 +34,12 @@ def main():
             label = f"xi = {xi:g}, ripening {'on' if ripening else 'off'}"
             ax_a.plot(run.times, run.energy / run.n_bubbles, color=color, alpha=alpha, label=label)
             ax_b.plot(z.time[0], z.mean_z[0], color=color, alpha=alpha)
-            u_base = np.interp(run.times[-1], base.times, base.energy / base.n_bubbles)
+            # compare where both runs exist: either may stop early when two bubbles span the box
+            t_cmp = min(run.times[-1], base.times[-1])
+            u_run = np.interp(t_cmp, run.times, run.energy / run.n_bubbles)
+            u_base = np.interp(t_cmp, base.times, base.energy / base.n_bubbles)
             rows[f"U/N at the end / baseline, xi={xi:g}, ripening {'on' if ripening else 'off'}"] = (
-                float(run.energy[-1] / run.n_bubbles[-1] / u_base),
+                f"{u_run / u_base:.3g} at t = {t_cmp:.0f}",
                 "> 1, slower recovery at larger xi",
             )
     ax_a.axvline(c["scramble_at"], color="grey", ls=":")

@@ -82,13 +82,15 @@ def main():
     ]
     for scale in extra:
         e = SCALES[scale]
+        made = [n for n in CAPTIONS if (HERE.parent / "docs" / "img" / scale / f"{n}.png").exists()]
+        names = " ".join(n.removeprefix("fig_") for n in made)
         lines += [
-            f"Figures drawn from ripening runs alone were also made at the **{scale}** scale (N = {e['n']}, "
+            f"{len(made)} of the figures were also made at the **{scale}** scale (N = {e['n']}, "
             f"{len(e['seeds'])} seeds, xi = {', '.join(f'{x:g}' for x in e['xis'])}, t up to {e['t_end']:g} or until "
             f"the two largest bubbles span half the box, as in the paper; window t > {e['t_min']:g}): their numbers "
-            f"are the *{scale}* column and their pictures are in `docs/img/{scale}/`. Command: "
-            f"`for f in msds stress_msds rheology dsdt dr2a msdsai; do python examples/fig_$f.py --scale {scale} "
-            f"--out docs/img/{scale}; done` (30 minutes on 2 cores).",
+            f"are the *{scale}* column and their pictures are linked under each figure. Command: "
+            f"`for f in {names}; do python examples/fig_$f.py --scale {scale} --out docs/img/{scale}; done` "
+            "(about 45 minutes on 2 cores; the quasistatic runs the others need take about 1.5 hours more).",
             "",
         ]
     for name, (title, caption) in CAPTIONS.items():
