@@ -9,11 +9,13 @@ figures. Scales:
   t = 160; the runs take about 6 minutes on 2 cores, all twelve figures
   about 9;
 * ``medium``: the paper's N = 1000, 4 seeds and analysis window t > 180 for
-  xi = 1e-3 .. 1e-1 (t = 500) and a short QR run; about an hour on 2 cores;
+  xi = 1e-3 .. 1e-1 (t = 500) and a short QR run; measured on 2 cores: 30 min
+  for the ripening runs, 6 min for their inherent structures and scrambles,
+  and about 1.5 h for the four QR runs (~37 min per run);
 * ``paper``: N = 1000, 4 seeds, xi = 1e-4 .. 1 and QR, t = 600, frames every
-  time unit: the paper's set-up; about half a day on 2 cores (each xi = 1e-4
-  run needs 6e7 Euler steps, ~2.6 h on one core), an hour on a cluster with
-  ``--scheduler``.
+  time unit: the paper's set-up; about a day on 2 cores (each xi = 1e-4 run
+  needs 6e7 Euler steps, ~2.6 h on one core, and each QR run 6000 minima,
+  several hours), a few hours on a cluster with ``--scheduler``.
 """
 
 from __future__ import annotations

@@ -68,8 +68,9 @@ def main():
         f"analysis window t > {c['t_min']:g}). Regenerate with "
         "`for f in examples/fig_*.py; do python $f --scale laptop; done && python examples/make_gallery.py` "
         "(about 9 minutes on 2 cores; the runs are shared, see `examples/campaign.py`). `--scale paper` is the "
-        "paper's set-up (N = 1000, 4 seeds, xi = 1e-4 .. 1, t = 600): about half a day on 2 cores, dominated by "
-        "xi = 1e-4 (6e7 Euler steps per run).",
+        "paper's set-up (N = 1000, 4 seeds, xi = 1e-4 .. 1, t = 600): about a day on 2 cores, dominated by "
+        "xi = 1e-4 (6e7 Euler steps per run) and the quasistatic runs (6000 FIRE minima each; measured at the "
+        "medium scale: ~37 minutes per 120 time units per run).",
         "",
         '!!! note "What the laptop scale can and cannot show"',
         "    The trends are the paper's: intermittent, near-minimum dynamics at small xi and smooth motion far above",
