@@ -353,6 +353,33 @@ def _unstable(dot, dn2, dp2, k2, h, prm, fs, cnt):
     return False
 
 
+@njit(cache=True, inline="always")
+def _fused_eval(
+    pos, radii, inv_a, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer,
+    offsets, partners, excursion, eps, xi, ripen, kp0, kv0, fs, cnt, status,
+):  # fmt: skip
+    """The fused loop's k1 at the current state: kp0 <- F/xi, kv0 <- pair flux; list rebuilt if stale.
+
+    ``excursion`` is the Verlet-buffer excursion the bubble pass measured for this state, so no
+    separate sweep decides the rebuild. Returns (offsets, partners).
+    """
+    if excursion > r_buffer[0]:
+        offsets, partners, _ = rebuild(
+            pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, partners
+        )
+        cnt[C_BUILDS] += 1
+    cnt[C_EVALS] += 1
+    if ripen:
+        fs[F_ENERGY] = kernels.forces_flux(
+            pos, radii, inv_a, H, Hinv, ortho, dim, offsets, partners, eps, kp0, kv0, status, 1.0 / xi
+        )
+    else:
+        fs[F_ENERGY] = kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps / xi, kp0, status) * xi
+        kv0[:] = 0.0
+    cnt[C_HAVEK1] = 1
+    return offsets, partners
+
+
 @njit(cache=True)
 def _euler_loop(
     pos,
@@ -409,22 +436,10 @@ def _euler_loop(
     excursion = max_pair_excursion(pos, radii, ref_pos, ref_rad)
     while True:
         if cnt[C_HAVEK1] == 0:
-            if excursion > r_buffer[0]:
-                offsets, partners, _ = rebuild(
-                    pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, partners
-                )
-                cnt[C_BUILDS] += 1
-            cnt[C_EVALS] += 1
-            if ripen:
-                fs[F_ENERGY] = kernels.forces_flux(
-                    pos, radii, inv_a, H, Hinv, ortho, dim, offsets, partners, eps, kp0, kv0, status, 1.0 / xi
-                )
-            else:
-                fs[F_ENERGY] = (
-                    kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps / xi, kp0, status) * xi
-                )
-                kv0[:] = 0.0
-            cnt[C_HAVEK1] = 1
+            offsets, partners = _fused_eval(
+                pos, radii, inv_a, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer,
+                offsets, partners, excursion, eps, xi, ripen, kp0, kv0, fs, cnt, status,
+            )  # fmt: skip
             if status[0] >= 0:
                 stop = COINCIDENT
                 break
@@ -521,22 +536,10 @@ def _euler_loop(
             stop = SPANNING
             break
     if cnt[C_HAVEK1] == 0 and stop != COINCIDENT and stop != DIVERGED and stop != REMOVAL:
-        if excursion > r_buffer[0]:
-            offsets, partners, _ = rebuild(
-                pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, partners
-            )
-            cnt[C_BUILDS] += 1
-        cnt[C_EVALS] += 1
-        if ripen:
-            fs[F_ENERGY] = kernels.forces_flux(
-                pos, radii, inv_a, H, Hinv, ortho, dim, offsets, partners, eps, kp0, kv0, status, 1.0 / xi
-            )
-        else:
-            fs[F_ENERGY] = (
-                kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps / xi, kp0, status) * xi
-            )
-            kv0[:] = 0.0
-        cnt[C_HAVEK1] = 1
+        offsets, partners = _fused_eval(
+            pos, radii, inv_a, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer,
+            offsets, partners, excursion, eps, xi, ripen, kp0, kv0, fs, cnt, status,
+        )  # fmt: skip
     return steps, stop, offsets, partners, n_removed
 
 

@@ -155,10 +155,6 @@ def specs(scale: str) -> list[RunSpec]:
     return runs
 
 
-# the run a protocol reads its starting frames from
-SOURCE_OF = {"is": "ripen", "scramble": "ripen", "rq": "qr"}
-
-
 def campaign(
     scale: str,
     scheduler: str | None = None,
@@ -173,7 +169,8 @@ def campaign(
     """
     runs = specs(scale)
     if needs is not None:
-        wanted = set(needs) | {SOURCE_OF[p] for p in needs if p in SOURCE_OF}
+        # a run's "source" parameter names the protocol it reads its starting frames from
+        wanted = set(needs) | {r.params["source"] for r in runs if r.protocol in needs and "source" in r.params}
         runs = [r for r in runs if r.protocol in wanted]
     study = Study(runs, HERE / "_runs" / scale, name=f"figures-{scale}", retries=2)
     study.directory.mkdir(parents=True, exist_ok=True)
