@@ -43,6 +43,7 @@ from . import kernels
 from .calculator import BubbleCalculator, foam_state, raise_if_coincident
 from .geometry import RADII, FoamInputError, box_of
 from .io import FoamTrajectoryError, FoamTrajectoryWriter, count_frames, read
+from .minimize import MINIMIZERS, minimize
 from .neighbors import VerletList
 from .protocols import random_positions
 from .ripening import apply_rate_law, radii_from_volumes, remove_vanished, volumes_from_radii
@@ -801,9 +802,16 @@ class QuasistaticRipening(MolecularDynamics):
     Each step (of simulated time ``dt``) takes the contacts of the current
     energy minimum, advances the volumes by one explicit Euler step of the
     ripening law, removes vanished bubbles (volume conserved), and relaxes
-    the positions with FIRE to max |F_i| < ``fmax``. Every stored frame is
-    therefore a minimum. ``dt`` controls the ripening step; results converge
-    as dt -> 0 (docs/model.md shows the check).
+    the positions to max |F_i| < ``fmax``. Every stored frame is therefore a
+    minimum. ``dt`` controls the ripening step; results converge as dt -> 0
+    (docs/protocols.md shows the check).
+
+    The relaxation is the paper's FIRE (``minimizer="fire"``) or, by
+    default, the same FIRE until max |F_i| < ``switch_fmax`` followed by
+    conjugate gradients into the minimum (``"fire+cg"``,
+    :func:`ase_foam.minimize.minimize`): rearrangements follow FIRE's path,
+    only the slow final descent inside the basin is done by CG, ~8x faster at
+    N = 1000 with the same minima (benchmarks/results/regime_speed.json).
 
     Parameters
     ----------
@@ -814,7 +822,14 @@ class QuasistaticRipening(MolecularDynamics):
     alpha, b_mf : float
         Ripening rate and mean-field weight (defaults 0.05, 0.04).
     fmax : float
-        FIRE force tolerance (default 1e-10).
+        Force tolerance of every minimum (default 1e-10, units eps / length).
+    minimizer : {"fire+cg", "fire"}
+        How each minimum is reached (see above); "fire" is the paper's protocol.
+    variant : {"fire2", "fire"}
+        FIRE 2.0 (default) or the original FIRE of Bitzek et al. (2006), the
+        one the paper cites.
+    switch_fmax : float
+        Force below which CG takes over from FIRE ("fire+cg" only; default 1e-5).
     trajectory, logfile, loginterval
         Frames and log lines every ``loginterval`` ripening steps.
     properties : sequence of str
@@ -828,6 +843,9 @@ class QuasistaticRipening(MolecularDynamics):
         alpha: float = 0.05,
         b_mf: float = 0.04,
         fmax: float = 1e-10,
+        minimizer: str = "fire+cg",
+        variant: str = "fire2",
+        switch_fmax: float = 1e-5,
         trajectory: str | os.PathLike | None = None,
         logfile: IO | str | None = None,
         loginterval: int = 1,
@@ -844,11 +862,19 @@ class QuasistaticRipening(MolecularDynamics):
             raise ValueError(f"b_mf={b_mf!r}: must lie in [0, 1)")
         if not (np.isfinite(fmax) and fmax > 0):
             raise ValueError(f"fmax={fmax!r}: must be finite and > 0")
+        if minimizer not in MINIMIZERS:
+            raise ValueError(f"minimizer={minimizer!r}: choose one of {MINIMIZERS}")
+        if variant not in ("fire2", "fire"):
+            raise ValueError(f"variant={variant!r}: choose 'fire2' (FIRE 2.0) or 'fire' (Bitzek et al. 2006)")
+        if not (np.isfinite(switch_fmax) and switch_fmax > 0):
+            raise ValueError(f"switch_fmax={switch_fmax!r}: must be finite and > 0")
         if not isinstance(atoms.calc, BubbleCalculator):
             atoms.calc = BubbleCalculator()
         self.calc = atoms.calc
         MolecularDynamics.__init__(self, atoms, timestep=dt, trajectory=None, logfile=None, loginterval=loginterval)
+        self.loginterval = int(loginterval)
         self.alpha, self.b_mf, self.fmax = float(alpha), float(b_mf), float(fmax)
+        self.minimizer, self.variant, self.switch_fmax = minimizer, variant, float(switch_fmax)
         self.properties = tuple(properties)
         self.fire_steps = int(fire_steps)
         self.time = float(atoms.info.get("time", 0.0))
@@ -859,6 +885,7 @@ class QuasistaticRipening(MolecularDynamics):
         self.removals: list[tuple[float, int, float]] = []
         self.stop_reason: str | None = None
         self.fire_steps_total = 0
+        self.cg_steps_total = 0
         vol = atoms.info.pop("volumes", None)
         radii = atoms.arrays[RADII]
         self.vol = np.array(vol, dtype=float) if vol is not None and len(vol) == len(atoms) else np.empty(len(atoms))
@@ -889,15 +916,60 @@ class QuasistaticRipening(MolecularDynamics):
             "alpha": self.alpha,
             "b_mf": self.b_mf,
             "fmax": self.fmax,
+            "minimizer": self.minimizer,
+            "variant": self.variant,
+            "switch_fmax": self.switch_fmax,
+            "loginterval": self.loginterval,
+            "properties": list(self.properties),
+            "min_bubbles": self.min_bubbles,
+            "epsilon": float(self.calc.parameters["epsilon"]),
         }
 
-    def _relax(self) -> None:
-        from .optimize import FIRE
+    @classmethod
+    def resume(cls, trajectory: str | os.PathLike, **overrides) -> QuasistaticRipening:
+        """Continue a QR run from the last good frame of its trajectory (appending to it).
 
-        opt = FIRE(self.atoms)
-        opt.run(fmax=self.fmax, steps=self.fire_steps)
-        self.fire_steps_total += opt.nsteps
-        self.last_fire = opt
+        The frame is a stored minimum, so the continuation is bit-identical to
+        an uninterrupted run. ``overrides`` may change constructor arguments.
+        """
+        path = Path(trajectory)
+        if not path.exists() or count_frames(path) == 0:
+            raise FoamTrajectoryError(f"{path}: no frame to resume from")
+        atoms = read(path, -1)
+        params = atoms.info.get("dynamics")
+        if not isinstance(params, dict) or params.get("type") != "quasistatic-ripening":
+            raise FoamTrajectoryError(f"{path}: last frame holds no QuasistaticRipening parameters; cannot resume")
+        keys = ("dt", "alpha", "b_mf", "fmax", "minimizer", "variant", "switch_fmax", "loginterval", "min_bubbles")
+        kwargs = {k: params[k] for k in keys if k in params}
+        kwargs["minimizer"] = params.get("minimizer", "fire")  # frames from before the option were FIRE's
+        if "properties" in params:
+            kwargs["properties"] = tuple(params["properties"])
+        kwargs.update(trajectory=path, append_trajectory=True)
+        kwargs.update(overrides)
+        atoms.calc = BubbleCalculator(epsilon=params.get("epsilon", 1.0))
+        removed = atoms.info.pop("removed", [])
+        qr = cls(atoms, **kwargs)
+        qr.removals = [tuple(r) for r in removed]
+        qr._started = True  # the frame we resume from is already in the file
+        return qr
+
+    def _relax(self) -> None:
+        res = minimize(
+            self.atoms,
+            fmax=self.fmax,
+            minimizer=self.minimizer,
+            switch_fmax=self.switch_fmax,
+            steps=self.fire_steps,
+            variant=self.variant,
+        )
+        if not res.converged:
+            raise RuntimeError(
+                f"QR minimisation at t = {self.time:g} ended '{res.reason}' after {res.steps} steps "
+                f"without reaching max|F| < {self.fmax:g}; raise fire_steps or check the foam"
+            )
+        self.fire_steps_total += res.fire_steps
+        self.cg_steps_total += res.cg_steps
+        self.last_minimize = res
 
     def step(self) -> None:
         if self.terminated:
@@ -1011,9 +1083,14 @@ class QuasistaticRipening(MolecularDynamics):
         atoms = self.atoms
         n = len(atoms)
         z = self.calc.get_coordination(atoms)
-        line = (
+        line = ""
+        if not getattr(self, "_log_header_written", False):
+            line = f"# {'time':>10} {'step':>8} {'N':>6} {'U/N':>14} {'<a>':>9} {'<z>':>7} {'FIRE':>8} {'CG':>8}\n"
+            self._log_header_written = True
+        line += (
             f"{self.time:12.4f} {self.nsteps:8d} {n:6d} {atoms.get_potential_energy() / n:14.6e} "
-            f"{atoms.arrays[RADII].mean():9.5f} {z.mean():7.3f} {self.last_fire.nsteps:8d}\n"
+            f"{atoms.arrays[RADII].mean():9.5f} {z.mean():7.3f} {self.last_minimize.fire_steps:8d} "
+            f"{self.last_minimize.cg_steps:8d}\n"
         )
         if self._log_target == "-":
             print(line, end="")

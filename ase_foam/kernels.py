@@ -384,24 +384,52 @@ def hessian_coo(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, status)
 
 @njit(cache=True)
 def hessian_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, out):
-    """out = H v for v of shape (N, 3) (z ignored in 2D), without forming H."""
+    """out = H v for v of shape (N, 3) (z ignored in 2D), without forming H.
+
+    Each contact adds K (v_i - v_j) to i and its negative to j, with
+    K = V'' n n^T + (V'/r)(I - n n^T) applied as two dot products rather than
+    a 3x3 block: this product is the inner loop of the CG line search.
+    """
     n = pos.shape[0]
     out[:, :] = 0.0
-    K = np.empty((3, 3))
     for i in range(n):
+        ai = radii[i]
+        xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
+        vxi, vyi, vzi = v[i, 0], v[i, 1], v[i, 2]
+        ox = 0.0
+        oy = 0.0
+        oz = 0.0
         for p in range(offsets[i], offsets[i + 1]):
             j = partners[p]
-            dx, dy, dz = min_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2], H, Hinv, ortho)
-            s = radii[i] + radii[j]
+            dx, dy, dz = min_image(xi - pos[j, 0], yi - pos[j, 1], zi - pos[j, 2], H, Hinv, ortho)
+            s = ai + radii[j]
             r2 = dx * dx + dy * dy + dz * dz
             if r2 < s * s and r2 > 0.0:
-                _pair_stiffness(dx, dy, dz, math.sqrt(r2), s, eps, K)
-                for a in range(dim):
-                    acc = 0.0
-                    for b in range(dim):
-                        acc += K[a, b] * (v[i, b] - v[j, b])
-                    out[i, a] += acc
-                    out[j, a] -= acc
+                r = math.sqrt(r2)
+                q = 1.0 / (s * r)  # the one division: 1/s = r q, 1/r = s q
+                inv_s2 = (r * q) * (r * q)
+                inv_r = s * q
+                t = -eps * (s - r) * inv_s2 * inv_r  # V'(r) / r
+                c = eps * inv_s2 - t  # V'' - V'/r, along n
+                wx = vxi - v[j, 0]
+                wy = vyi - v[j, 1]
+                wz = vzi - v[j, 2]
+                g = c * (dx * wx + dy * wy + dz * wz) * inv_r * inv_r
+                kx = g * dx + t * wx
+                ky = g * dy + t * wy
+                kz = g * dz + t * wz
+                ox += kx
+                oy += ky
+                oz += kz
+                out[j, 0] -= kx
+                out[j, 1] -= ky
+                out[j, 2] -= kz
+        out[i, 0] += ox
+        out[i, 1] += oy
+        out[i, 2] += oz
+    if dim == 2:
+        for i in range(n):
+            out[i, 2] = 0.0
 
 
 @njit(cache=True)

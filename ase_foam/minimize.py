@@ -1,0 +1,468 @@
+"""Minimisers that finish what FIRE starts: conjugate gradients into the minimum.
+
+Why a second minimiser
+----------------------
+Near a jammed minimum FIRE converges linearly and slowly. Measured on a
+ripening N = 1000 foam (benchmarks/findings.md): FIRE takes max |F_i| from
+2e-3 to 1e-5 in ~200 steps, then needs ~10^4 more to reach the paper's 1e-10,
+halving the force every ~1000 steps. That tail is the foam's softest modes
+(lambda_min ~ 1e-3 against lambda_max ~ 5): FIRE's mixing decays to almost
+undamped motion there and its restarts keep throwing the momentum away, so it
+converges like damped dynamics, ~kappa = lambda_max / lambda_min steps per
+e-fold, where a Krylov method needs ~sqrt(kappa).
+
+Newton's method does not help as much as one would hope: the landscape is
+piecewise smooth (a contact switches on at r = a_i + a_j), and near a jammed
+minimum hundreds of near-contacts with gaps far below the distance to the
+minimum switch on and off under a full Newton step, so the quadratic model
+holds only over tiny steps; rattlers (bubbles with fewer than d + 1 contacts)
+add negative curvature of order 1e-2 right after a ripening step.
+
+:class:`CG` is Polak-Ribiere+ nonlinear conjugate gradients whose line search
+is exact on the local quadratic piece: the step along d is
+alpha = (F . d) / (d . H d), with ``H d`` the analytic Hessian-vector product
+(one extra pair pass, no matrix). Steps are checked by an Armijo test on the
+energy (within round-off at the very end, where energy changes fall below
+it), halved when a contact change makes the quadratic model wrong, and a
+direction of negative curvature is followed by a capped step. On the measured
+tail it needs ~700 iterations where FIRE needs ~15,000 steps, and it lands on
+the same minimum (energies equal to 1e-18 per bubble; only rattler positions
+differ, by up to ~1e-3).
+
+:func:`minimize` is the policy the protocols use. ``"fire"`` is the paper's
+protocol: FIRE all the way. ``"fire+cg"`` runs the very same FIRE until
+max |F_i| < ``switch_fmax`` (1e-5 by default), so every rearrangement,
+avalanche and rattler escape follows FIRE's inertial path exactly as before,
+and hands the remaining descent inside the basin to :class:`CG`; if CG stalls
+it hands back to FIRE, so the result is always a FIRE-grade minimum.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+from typing import IO
+
+import numpy as np
+from ase import Atoms
+from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
+from numba import njit
+
+from . import kernels
+from .calculator import BubbleCalculator, raise_if_coincident
+from .neighbors import refresh
+from .optimize import COINCIDENT, CONVERGED, FIRE, NONFINITE, REASONS, RUNNING, STALLED, UNJAMMED
+from .optimize import _max_force_and_energy_floor as _max_force
+
+MINIMIZERS = ("fire", "fire+cg")
+
+# Relative round-off of a total energy summed over the pairs: an energy change
+# below this is noise, so the very last CG steps are accepted on the
+# line-search model alone (energy differences ~ F^2 / lambda fall below it).
+_ENERGY_RTOL = 1e-13
+
+
+@njit(cache=True)
+def _dot(a, b):
+    s = 0.0
+    for k in range(a.size):
+        s += a[k] * b[k]
+    return s
+
+
+@njit(cache=True)
+def cg_steps(
+    pos,
+    forces,
+    direction,
+    trial,
+    f_trial,
+    hd,
+    radii,
+    H,
+    Hinv,
+    ortho,
+    dim,
+    eps,
+    skin,
+    cell_size,
+    ref_pos,
+    ref_rad,
+    r_buffer,
+    offsets,
+    partners,
+    minv,
+    z_old,
+    state,
+    max_steps,
+    fmax,
+    energy_floor,
+    maxstep,
+    status,
+):
+    """Run up to ``max_steps`` PR+ CG iterations in place; returns (steps, stop, energy, offsets, partners, builds).
+
+    ``forces`` and ``state[0]`` hold the forces and energy at ``pos`` on entry
+    and on exit; ``direction`` carries the search direction between calls and
+    ``state[1] != 0`` asks for a restart along the force. ``trial``,
+    ``f_trial`` and ``hd`` are (N, 3) work arrays.
+    """
+    n = pos.shape[0]
+    energy = state[0]
+    restart = state[1] != 0.0
+    steps = 0
+    builds = 0
+    stop = RUNNING
+    fl = forces.reshape(-1)
+    dl = direction.reshape(-1)
+    tl = trial.reshape(-1)
+    ftl = f_trial.reshape(-1)
+    pl = pos.reshape(-1)
+    while True:
+        if _max_force(forces, n) < fmax:
+            stop = CONVERGED
+            break
+        if n > 0 and energy / n < energy_floor:
+            stop = UNJAMMED
+            break
+        if steps >= max_steps:
+            break
+        gd = _dot(fl, dl)
+        if restart or gd <= 0.0:
+            for i in range(n):
+                for a in range(3):
+                    direction[i, a] = minv[i] * forces[i, a]
+            gd = _dot(fl, dl)
+            restart = False
+            steepest = True
+        else:
+            steepest = False
+        offsets, partners, rebuilt = refresh(
+            pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, offsets, partners
+        )
+        builds += rebuilt
+        kernels.hessian_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, direction, hd)
+        dhd = _dot(dl, hd.reshape(-1))
+        dmax = 0.0
+        for i in range(n):
+            dn = math.sqrt(direction[i, 0] ** 2 + direction[i, 1] ** 2 + direction[i, 2] ** 2)
+            if dn > dmax:
+                dmax = dn
+        if dmax == 0.0:
+            stop = STALLED
+            break
+        # exact minimiser of the local quadratic; negative curvature: the capped step
+        alpha = gd / dhd if dhd > 0.0 else maxstep / dmax
+        if alpha * dmax > maxstep:
+            alpha = maxstep / dmax
+        etol = _ENERGY_RTOL * abs(energy)
+        accepted = False
+        e1 = energy
+        for _ in range(40):
+            for k in range(3 * n):
+                tl[k] = pl[k] + alpha * dl[k]
+            offsets, partners, rebuilt = refresh(
+                trial, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, offsets, partners
+            )
+            builds += rebuilt
+            e1 = kernels.energy_forces(trial, radii, H, Hinv, ortho, offsets, partners, eps, f_trial, status)
+            if status[0] >= 0:
+                stop = COINCIDENT
+                break
+            if not math.isfinite(e1):
+                stop = NONFINITE
+                break
+            if e1 <= energy - 1e-4 * alpha * gd + etol:
+                accepted = True
+                break
+            alpha *= 0.5
+        if stop != RUNNING:
+            break
+        if not accepted:
+            if steepest:
+                stop = STALLED
+                break
+            restart = True
+            continue
+        # preconditioned Polak-Ribiere+ (beta >= 0 restarts when progress stalls)
+        fz_old = 0.0
+        for i in range(n):
+            for a in range(3):
+                z_old[i, a] = minv[i] * forces[i, a]
+                fz_old += forces[i, a] * z_old[i, a]
+        pl[:] = tl
+        fl[:] = ftl
+        energy = e1
+        num = 0.0
+        for i in range(n):
+            for a in range(3):
+                num += forces[i, a] * (minv[i] * forces[i, a] - z_old[i, a])
+        beta = num / fz_old if fz_old > 0.0 else 0.0
+        if beta < 0.0:
+            beta = 0.0
+        for i in range(n):
+            for a in range(3):
+                direction[i, a] = minv[i] * forces[i, a] + beta * direction[i, a]
+        steps += 1
+    state[0] = energy
+    state[1] = 1.0 if restart else 0.0
+    return steps, stop, energy, offsets, partners, builds
+
+
+class CG(Optimizer):
+    """Nonlinear conjugate gradients (Polak-Ribiere+) with an exact quadratic line search.
+
+    For foams with a :class:`~ase_foam.BubbleCalculator` only (it needs the
+    analytic Hessian-vector product); all iterations run in numba.
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        The foam, with a BubbleCalculator attached.
+    maxstep : float
+        Largest displacement of any bubble in one iteration (length units,
+        default 0.1): bounds the steps along negative curvature and the first
+        trial step when the quadratic model is poor.
+    energy_floor : float
+        Stop as "unjammed" when U / N falls below this (units of eps), as FIRE.
+    logfile, trajectory, append_trajectory, loginterval
+        As for every ASE optimizer.
+
+    Notes
+    -----
+    After ``run``, ``stop_reason`` is "converged", "unjammed", "stalled" (no
+    descent step found, e.g. a flat saddle; hand over to FIRE) or "steps".
+    """
+
+    def __init__(
+        self,
+        atoms: Atoms,
+        maxstep: float = 0.1,
+        precondition: bool = True,
+        energy_floor: float = 1e-16,
+        logfile: IO | str | None = None,
+        trajectory: str | None = None,
+        append_trajectory: bool = False,
+        loginterval: int = 1,
+        **kwargs,
+    ):
+        if not (isinstance(atoms, Atoms) and isinstance(atoms.calc, BubbleCalculator)):
+            raise ValueError(
+                "ase_foam.minimize.CG needs plain Atoms with a BubbleCalculator (it uses the analytic "
+                "Hessian-vector product); use ase_foam.optimize.FIRE for other calculators or filters"
+            )
+        if not (np.isfinite(maxstep) and maxstep > 0):
+            raise ValueError(f"maxstep={maxstep!r} must be finite and > 0")
+        self.maxstep = float(maxstep)
+        self.precondition = bool(precondition)
+        self.energy_floor = float(energy_floor)
+        self.loginterval = int(loginterval)
+        self.stop_reason: str | None = None
+        Optimizer.__init__(
+            self,
+            atoms,
+            restart=None,
+            logfile=logfile,
+            trajectory=trajectory,
+            append_trajectory=append_trajectory,
+            loginterval=loginterval,
+            **kwargs,
+        )
+
+    def initialize(self) -> None:
+        self.direction: np.ndarray | None = None
+        self.n_builds = 0
+
+    @property
+    def converged_(self) -> bool:
+        return self.stop_reason in ("converged", "unjammed")
+
+    def todict(self) -> dict:
+        d = Optimizer.todict(self)
+        d.update(maxstep=self.maxstep)
+        return d
+
+    @staticmethod
+    def _preconditioner(calc: BubbleCalculator, st) -> np.ndarray:
+        """Inverse diagonal stiffness 1 / sum_j V''_ij per bubble (Jacobi), fixed for one run."""
+        pairs, _ = calc.get_contacts()
+        n = st.n
+        s = st.radii[pairs[:, 0]] + st.radii[pairs[:, 1]]
+        c = float(calc.parameters["epsilon"]) / (s * s)
+        k = np.bincount(pairs[:, 0], c, n) + np.bincount(pairs[:, 1], c, n)
+        floor = float(np.median(k[k > 0])) if np.any(k > 0) else 1.0
+        return 1.0 / np.maximum(k, floor)
+
+    def log(self, forces: np.ndarray) -> None:
+        if self.logfile._logfile is None or self.nsteps % self.loginterval:
+            return
+        fmax = float(np.linalg.norm(forces, axis=1).max()) if len(forces) else 0.0
+        e = self.atoms.calc.results["energy"]
+        if self.nsteps == 0:
+            self.logfile.write(f"{'':2}  {'Step':>6} {'Time':>8} {'Energy':>22} {'fmax':>12}\n")
+        t = time.localtime()
+        self.logfile.write(f"CG:  {self.nsteps:6d} {t[3]:02d}:{t[4]:02d}:{t[5]:02d} {e:22.15e} {fmax:12.4e}\n")
+
+    def step(self, gradient=None) -> None:  # pragma: no cover - run() drives the numba loop
+        self.run(fmax=0.0 if self.fmax is None else self.fmax, steps=1)
+
+    def _next_event(self) -> int:
+        nxt = self.max_steps - self.nsteps
+        for _, interval, _, _ in self.observers:
+            if interval > 0:
+                nxt = min(nxt, interval - self.nsteps % interval)
+        if self.logfile._logfile is not None:
+            nxt = min(nxt, self.loginterval - self.nsteps % self.loginterval)
+        return max(int(nxt), 1)
+
+    def run(self, fmax: float = 1e-10, steps: int = DEFAULT_MAX_STEPS) -> bool:
+        """Minimise until max |F_i| < fmax (or unjammed); False if not converged."""
+        if not (np.isfinite(fmax) and fmax >= 0):
+            raise ValueError(f"fmax={fmax!r} must be finite and >= 0")
+        atoms = self.atoms
+        calc: BubbleCalculator = atoms.calc
+        self.fmax = fmax
+        self.stop_reason = None
+        self.max_steps = self.nsteps + int(steps)
+        st = calc.state(atoms)
+        nl = calc.nl
+        n = st.n
+        box = st.box
+        pos = st.positions.copy()
+        forces = atoms.get_forces().copy()
+        if self.direction is None or self.direction.shape != (n, 3):
+            self.direction = np.zeros((n, 3))
+            restart = 1.0
+        else:
+            restart = 0.0
+        work = np.zeros((4, n, 3))
+        minv = self._preconditioner(calc, st) if self.precondition else np.ones(n)
+        state = np.array([atoms.get_potential_energy(), restart])
+        status = np.full(2, -1, dtype=np.int64)
+        eps = float(calc.parameters["epsilon"])
+        if self.nsteps == 0:
+            self.log(forces)
+            self.call_observers()
+        while True:
+            chunk = min(self._next_event(), max(self.max_steps - self.nsteps, 0))
+            done, stop, energy, nl.offsets, nl.partners, builds = cg_steps(
+                pos,
+                forces,
+                self.direction,
+                work[0],
+                work[1],
+                work[2],
+                st.radii,
+                box.H,
+                box.Hinv,
+                box.ortho,
+                box.dim,
+                eps,
+                nl.skin,
+                nl.cell_size_arg,
+                nl.ref_positions,
+                nl.ref_radii,
+                nl._r_buffer,
+                nl.offsets,
+                nl.partners,
+                minv,
+                work[3],
+                state,
+                chunk,
+                fmax,
+                self.energy_floor,
+                self.maxstep,
+                status,
+            )
+            nl.n_pairs = int(nl.offsets[-1])
+            nl.n_builds += builds
+            self.n_builds += builds
+            atoms.positions[:] = pos
+            calc.atoms = atoms.copy()
+            calc.results = {"energy": float(energy), "free_energy": float(energy), "forces": forces.copy()}
+            if stop == COINCIDENT:
+                raise_if_coincident(status, pos)
+            if stop == NONFINITE:
+                raise FloatingPointError(f"CG produced a non-finite energy after {self.nsteps + done} iterations")
+            self.nsteps += done
+            if done:
+                self.log(forces)
+                self.call_observers()
+            if stop != RUNNING:
+                self.stop_reason = REASONS[stop]
+                return self.converged_
+            if self.nsteps >= self.max_steps:
+                self.stop_reason = "steps"
+                return False
+
+
+@dataclass
+class MinimizeResult:
+    """What :func:`minimize` did: the stop reason and the work of each stage."""
+
+    reason: str
+    fire_steps: int
+    cg_steps: int
+    handed_back: bool = False
+
+    @property
+    def converged(self) -> bool:
+        return self.reason in ("converged", "unjammed")
+
+    @property
+    def steps(self) -> int:
+        return self.fire_steps + self.cg_steps
+
+    def asdict(self) -> dict:
+        return asdict(self)
+
+
+def minimize(
+    atoms: Atoms,
+    fmax: float = 1e-10,
+    minimizer: str = "fire+cg",
+    switch_fmax: float = 1e-5,
+    steps: int = 10_000_000,
+    variant: str = "fire2",
+    precondition: bool = True,
+    **fire_kwargs,
+) -> MinimizeResult:
+    """Relax ``atoms`` in place to max |F_i| < ``fmax``.
+
+    Parameters
+    ----------
+    minimizer : {"fire+cg", "fire"}
+        ``"fire"``: FIRE all the way (the paper's protocol). ``"fire+cg"``:
+        the same FIRE until max |F_i| < ``switch_fmax``, then :class:`CG`;
+        if CG stalls, FIRE takes over again from where CG stopped.
+    switch_fmax : float
+        Force (units eps / length) below which CG takes over (default 1e-5:
+        FIRE gets there in a few hundred steps; below it FIRE crawls).
+    steps : int
+        Budget of FIRE steps plus CG iterations.
+    precondition : bool
+        Jacobi-precondition CG (see :class:`CG`).
+    variant, fire_kwargs
+        Passed to :class:`~ase_foam.optimize.FIRE`.
+    """
+    if minimizer not in MINIMIZERS:
+        raise ValueError(f"minimizer={minimizer!r}: choose one of {MINIMIZERS}")
+    if not (np.isfinite(switch_fmax) and switch_fmax > 0):
+        raise ValueError(f"switch_fmax={switch_fmax!r} must be finite and > 0")
+    fire = FIRE(atoms, variant=variant, **fire_kwargs)
+    if minimizer == "fire" or switch_fmax <= fmax:
+        fire.run(fmax=fmax, steps=steps)
+        return MinimizeResult(fire.stop_reason or "steps", int(fire.nsteps), 0)
+    fire.run(fmax=switch_fmax, steps=steps)
+    if fire.stop_reason != "converged":
+        return MinimizeResult(fire.stop_reason or "steps", int(fire.nsteps), 0)
+    cg = CG(atoms, precondition=precondition, energy_floor=fire.energy_floor)
+    cg.run(fmax=fmax, steps=max(steps - fire.nsteps, 0))
+    if cg.converged_ or cg.stop_reason == "steps":
+        return MinimizeResult(cg.stop_reason, int(fire.nsteps), int(cg.nsteps))
+    rescue = FIRE(atoms, variant=variant, **fire_kwargs)
+    rescue.run(fmax=fmax, steps=max(steps - fire.nsteps - cg.nsteps, 0))
+    return MinimizeResult(
+        rescue.stop_reason or "steps", int(fire.nsteps + rescue.nsteps), int(cg.nsteps), handed_back=True
+    )
