@@ -72,6 +72,18 @@ def _dot(a, b):
 
 
 @njit(cache=True)
+def _add_proximal(pos, ref, c, forces, dim):
+    """Add the proximal term (c/2)|r - ref|^2 to forces; return its energy."""
+    e = 0.0
+    for i in range(pos.shape[0]):
+        for a in range(dim):
+            d = pos[i, a] - ref[i, a]
+            e += d * d
+            forces[i, a] -= c * d
+    return 0.5 * c * e
+
+
+@njit(cache=True)
 def cg_steps(
     pos,
     forces,
@@ -94,6 +106,8 @@ def cg_steps(
     partners,
     minv,
     z_old,
+    prox_c,
+    prox_ref,
     state,
     max_steps,
     fmax,
@@ -103,10 +117,13 @@ def cg_steps(
 ):
     """Run up to ``max_steps`` PR+ CG iterations in place; returns (steps, stop, energy, offsets, partners, builds).
 
-    ``forces`` and ``state[0]`` hold the forces and energy at ``pos`` on entry
-    and on exit; ``direction`` carries the search direction between calls and
-    ``state[1] != 0`` asks for a restart along the force. ``trial``,
-    ``f_trial`` and ``hd`` are (N, 3) work arrays.
+    Minimises U(r) + (prox_c / 2) |r - prox_ref|^2 (``prox_c = 0``: U alone;
+    ``prox_c = xi / h``: one implicit Euler step of ``xi dr/dt = F``).
+    ``forces`` and ``state[0]`` hold the gradient and value of that objective
+    at ``pos`` on entry and on exit; ``direction`` carries the search
+    direction between calls and ``state[1] != 0`` asks for a restart along
+    the force. ``trial``, ``f_trial`` and ``hd`` are (N, 3) work arrays;
+    ``minv`` (N,) is the inverse of the diagonal preconditioner.
     """
     n = pos.shape[0]
     energy = state[0]
@@ -143,7 +160,7 @@ def cg_steps(
         )
         builds += rebuilt
         kernels.hessian_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, direction, hd)
-        dhd = _dot(dl, hd.reshape(-1))
+        dhd = _dot(dl, hd.reshape(-1)) + prox_c * _dot(dl, dl)
         dmax = 0.0
         for i in range(n):
             dn = math.sqrt(direction[i, 0] ** 2 + direction[i, 1] ** 2 + direction[i, 2] ** 2)
@@ -167,6 +184,8 @@ def cg_steps(
             )
             builds += rebuilt
             e1 = kernels.energy_forces(trial, radii, H, Hinv, ortho, offsets, partners, eps, f_trial, status)
+            if prox_c > 0.0:
+                e1 += _add_proximal(trial, prox_ref, prox_c, f_trial, dim)
             if status[0] >= 0:
                 stop = COINCIDENT
                 break
@@ -208,6 +227,92 @@ def cg_steps(
     state[0] = energy
     state[1] = 1.0 if restart else 0.0
     return steps, stop, energy, offsets, partners, builds
+
+
+def jacobi_preconditioner(calc: BubbleCalculator, st, shift: float = 0.0) -> np.ndarray:
+    """Inverse diagonal stiffness 1 / (sum_j V''_ij + shift) per bubble, fixed for one CG run.
+
+    Bubbles without contacts get the median stiffness, so a rattler moves at
+    the typical rate rather than an unbounded one.
+    """
+    pairs, _ = calc.get_contacts()
+    n = st.n
+    s = st.radii[pairs[:, 0]] + st.radii[pairs[:, 1]]
+    c = float(calc.parameters["epsilon"]) / (s * s)
+    k = np.bincount(pairs[:, 0], c, n) + np.bincount(pairs[:, 1], c, n)
+    floor = float(np.median(k[k > 0])) if np.any(k > 0) else 1.0
+    return 1.0 / (np.maximum(k, floor) + shift)
+
+
+def proximal_relax(
+    atoms: Atoms,
+    c: float,
+    ref: np.ndarray,
+    fmax: float,
+    steps: int = 1_000_000,
+    maxstep: float = 0.1,
+) -> tuple[str, int]:
+    """Minimise U(r) + (c/2) |r - ref|^2 over the positions of ``atoms``, in place.
+
+    With ``c = xi / h`` this is one implicit (backward) Euler step of
+    ``xi dr/dt = F`` from ``ref`` over a time h: its stationarity condition is
+    ``xi (r - ref) / h = F(r)``. The proximal term makes the problem strongly
+    convex at small h, so CG converges in ~sqrt((lambda_max + c) / c)
+    iterations. Returns (stop reason, iterations); the calculator's cached
+    results are dropped (they would be the objective's, not U's).
+    """
+    calc: BubbleCalculator = atoms.calc
+    st = calc.state(atoms)
+    nl = calc.nl
+    n, box = st.n, st.box
+    pos = st.positions.copy()
+    ref = np.ascontiguousarray(ref, dtype=np.float64)
+    forces = atoms.get_forces().copy()
+    value = float(atoms.get_potential_energy()) + _add_proximal(pos, ref, c, forces, box.dim)
+    work = np.zeros((4, n, 3))
+    state = np.array([value, 1.0])
+    status = np.full(2, -1, dtype=np.int64)
+    done, stop, _, nl.offsets, nl.partners, builds = cg_steps(
+        pos,
+        forces,
+        np.zeros((n, 3)),
+        work[0],
+        work[1],
+        work[2],
+        st.radii,
+        box.H,
+        box.Hinv,
+        box.ortho,
+        box.dim,
+        float(calc.parameters["epsilon"]),
+        nl.skin,
+        nl.cell_size_arg,
+        nl.ref_positions,
+        nl.ref_radii,
+        nl._r_buffer,
+        nl.offsets,
+        nl.partners,
+        jacobi_preconditioner(calc, st, c),
+        work[3],
+        float(c),
+        ref,
+        state,
+        int(steps),
+        float(fmax),
+        -np.inf,
+        float(maxstep),
+        status,
+    )
+    nl.n_pairs = int(nl.offsets[-1])
+    nl.n_builds += builds
+    if stop == COINCIDENT:
+        raise_if_coincident(status, pos)
+    atoms.positions[:] = pos
+    calc.reset()
+    reason = REASONS[stop] if stop != RUNNING else "steps"
+    if stop == NONFINITE:
+        raise FloatingPointError("implicit step produced a non-finite energy")
+    return reason, int(done)
 
 
 class CG(Optimizer):
@@ -283,17 +388,6 @@ class CG(Optimizer):
         d.update(maxstep=self.maxstep)
         return d
 
-    @staticmethod
-    def _preconditioner(calc: BubbleCalculator, st) -> np.ndarray:
-        """Inverse diagonal stiffness 1 / sum_j V''_ij per bubble (Jacobi), fixed for one run."""
-        pairs, _ = calc.get_contacts()
-        n = st.n
-        s = st.radii[pairs[:, 0]] + st.radii[pairs[:, 1]]
-        c = float(calc.parameters["epsilon"]) / (s * s)
-        k = np.bincount(pairs[:, 0], c, n) + np.bincount(pairs[:, 1], c, n)
-        floor = float(np.median(k[k > 0])) if np.any(k > 0) else 1.0
-        return 1.0 / np.maximum(k, floor)
-
     def log(self, forces: np.ndarray) -> None:
         if self.logfile._logfile is None or self.nsteps % self.loginterval:
             return
@@ -337,7 +431,7 @@ class CG(Optimizer):
         else:
             restart = 0.0
         work = np.zeros((4, n, 3))
-        minv = self._preconditioner(calc, st) if self.precondition else np.ones(n)
+        minv = jacobi_preconditioner(calc, st) if self.precondition else np.ones(n)
         state = np.array([atoms.get_potential_energy(), restart])
         status = np.full(2, -1, dtype=np.int64)
         eps = float(calc.parameters["epsilon"])
@@ -368,6 +462,8 @@ class CG(Optimizer):
                 nl.partners,
                 minv,
                 work[3],
+                0.0,
+                pos,
                 state,
                 chunk,
                 fmax,

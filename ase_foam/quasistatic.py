@@ -1,0 +1,559 @@
+"""Ripening by minimisation: quasistatic ripening (xi = 0) and implicit Euler steps (small xi).
+
+Quasistatic ripening (QR, the paper's xi = De = 0 model) repeats: a ripening
+step of the volumes from the contacts of the current energy minimum, then a
+minimisation to the next minimum. :class:`QuasistaticRipening` does exactly
+that, with the minimiser of :func:`ase_foam.minimize.minimize`.
+
+At small but finite xi the overdamped equation ``xi dr/dt = F`` is stiff:
+explicit Euler is stable only for dt < 2 xi / lambda_max (~xi / 3), while the
+foam, away from its avalanches, just follows its slowly moving minimum. One
+implicit (backward) Euler step over a time h,
+
+    xi (r_{n+1} - r_n) / h = F(r_{n+1}),
+
+is the stationarity condition of the *minimising movement*
+
+    r_{n+1} = argmin_r  U(r; a_{n+1}) + (xi / 2h) |r - r_n|^2,
+
+so it is a minimisation too: QR is its h -> infinity limit (or xi -> 0), and
+for xi / h >> lambda_max it is the explicit dynamics. The step is
+unconditionally stable (U + the proximal term can only decrease), and the
+proximal term makes each minimisation strongly convex at small h, so
+conjugate gradients (:func:`ase_foam.minimize.proximal_relax`) solve it fast.
+:class:`ImplicitRipening` chooses h adaptively from the standard error
+estimate of backward Euler, ``|r''| h^2 / 2 ~ (h / 2 xi) |F_{n+1} - F_n|``,
+per bubble: long steps while the foam tracks its minimum, steps down to the
+paper's xi / 10 through an avalanche. The volumes advance by explicit Euler
+from the contacts at the start of each step, as in QR (the ripening law is
+not stiff: its rate is alpha ~ 0.05).
+
+Both classes are ASE :class:`~ase.md.md.MolecularDynamics`: ``run(steps)``,
+``run_until(t)``, ``attach``, ``trajectory=``, ``logfile=``. A *step* is one
+ripening step ``dt`` (QR) or one frame interval ``frame_dt`` (implicit, made
+of as many adaptive sub-steps as the error control needs); every step ends
+with a frame when ``trajectory`` is given, and every frame is a restart point
+(:meth:`QuasistaticRipening.resume`).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+from ase import Atoms
+from ase.calculators.singlepoint import SinglePointCalculator
+from ase.md.md import MolecularDynamics
+
+from . import kernels
+from .calculator import BubbleCalculator, raise_if_coincident
+from .geometry import RADII, box_of
+from .io import FoamTrajectoryError, FoamTrajectoryWriter, count_frames, read
+from .minimize import MINIMIZERS, minimize, proximal_relax
+from .protocols import random_positions
+from .ripening import apply_rate_law, radii_from_volumes, remove_vanished, volumes_from_radii
+
+DEFAULT_FRAME_PROPERTIES = ("energy", "energies", "stresses")
+
+
+class QuasistaticRipening(MolecularDynamics):
+    """Quasistatic ripening (QR, xi -> 0): ripen the radii at a minimum, then relax to the next one.
+
+    Each step (of simulated time ``dt``) takes the contacts of the current
+    energy minimum, advances the volumes by one explicit Euler step of the
+    ripening law, removes vanished bubbles (volume conserved), and relaxes
+    the positions to max |F_i| < ``fmax``. Every stored frame is therefore a
+    minimum. ``dt`` controls the ripening step; results converge as dt -> 0
+    (docs/protocols.md gives the table).
+
+    The relaxation is the paper's FIRE (``minimizer="fire"``) or, by
+    default, the same FIRE until max |F_i| < ``switch_fmax`` followed by
+    conjugate gradients into the minimum (``"fire+cg"``,
+    :func:`ase_foam.minimize.minimize`): rearrangements follow FIRE's path,
+    only the slow final descent inside the basin is done by CG, with the same
+    minima and several times fewer force evaluations
+    (benchmarks/results/regime_speed.json).
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        The foam; relaxed to its nearest minimum before the first step.
+    dt : float
+        Ripening time per step (default 0.1).
+    alpha, b_mf : float
+        Ripening rate and mean-field weight (defaults 0.05, 0.04).
+    fmax : float
+        Force tolerance of every minimum (default 1e-10, units eps / length).
+    minimizer : {"fire+cg", "fire"}
+        How each minimum is reached (see above); "fire" is the paper's protocol.
+    variant : {"fire2", "fire"}
+        FIRE 2.0 (default) or the original FIRE of Bitzek et al. (2006), the
+        one the paper cites.
+    switch_fmax : float
+        Force below which CG takes over from FIRE ("fire+cg" only; default 1e-5).
+    trajectory, logfile, loginterval
+        Frames and log lines every ``loginterval`` steps.
+    properties : sequence of str
+        Per-frame properties, as for :class:`~ase_foam.dynamics.RipeningDynamics`.
+    min_bubbles : int or None
+        Stop ("too_few") below this many bubbles (default d + 2).
+    append_trajectory : bool
+        Append to an existing trajectory (resume) instead of overwriting it.
+    fire_steps : int
+        Budget of minimiser steps per minimum.
+    """
+
+    kind = "quasistatic-ripening"
+
+    def __init__(
+        self,
+        atoms: Atoms,
+        dt: float = 0.1,
+        alpha: float = 0.05,
+        b_mf: float = 0.04,
+        fmax: float = 1e-10,
+        minimizer: str = "fire+cg",
+        variant: str = "fire2",
+        switch_fmax: float = 1e-5,
+        trajectory: str | os.PathLike | None = None,
+        logfile: IO | str | None = None,
+        loginterval: int = 1,
+        properties: tuple[str, ...] = DEFAULT_FRAME_PROPERTIES,
+        min_bubbles: int | None = None,
+        append_trajectory: bool = False,
+        fire_steps: int = 10_000_000,
+    ):
+        _check_positive(dt=dt, fmax=fmax, switch_fmax=switch_fmax)
+        if not (np.isfinite(alpha) and alpha >= 0):
+            raise ValueError(f"alpha={alpha!r}: must be finite and >= 0")
+        if not (np.isfinite(b_mf) and 0 <= b_mf < 1):
+            raise ValueError(f"b_mf={b_mf!r}: must lie in [0, 1)")
+        if minimizer not in MINIMIZERS:
+            raise ValueError(f"minimizer={minimizer!r}: choose one of {MINIMIZERS}")
+        if variant not in ("fire2", "fire"):
+            raise ValueError(f"variant={variant!r}: choose 'fire2' (FIRE 2.0) or 'fire' (Bitzek et al. 2006)")
+        if not isinstance(atoms.calc, BubbleCalculator):
+            atoms.calc = BubbleCalculator()
+        self.calc = atoms.calc
+        MolecularDynamics.__init__(self, atoms, timestep=dt, trajectory=None, logfile=None, loginterval=loginterval)
+        self.loginterval = int(loginterval)
+        self.alpha, self.b_mf, self.fmax = float(alpha), float(b_mf), float(fmax)
+        self.minimizer, self.variant, self.switch_fmax = minimizer, variant, float(switch_fmax)
+        self.properties = tuple(properties)
+        self.fire_steps = int(fire_steps)
+        self.time = float(atoms.info.get("time", 0.0))
+        self.nsteps = int(atoms.info.get("step", 0))
+        self.box = box_of(atoms)
+        self.dim = self.box.dim
+        self.min_bubbles = self.dim + 2 if min_bubbles is None else int(min_bubbles)
+        self.removals: list[tuple[float, int, float]] = []
+        self.stop_reason: str | None = None
+        self.fire_steps_total = 0
+        self.cg_steps_total = 0
+        vol = atoms.info.pop("volumes", None)
+        radii = atoms.arrays[RADII]
+        self.vol = np.array(vol, dtype=float) if vol is not None and len(vol) == len(atoms) else np.empty(len(atoms))
+        if vol is None or len(vol) != len(atoms):
+            volumes_from_radii(np.asarray(radii, dtype=float), self.vol, self.dim)
+        self._writer = None
+        if trajectory is not None:
+            path = Path(trajectory)
+            mode = "a" if append_trajectory and path.exists() and path.stat().st_size > 0 else "w"
+            self._writer = FoamTrajectoryWriter(path, mode)
+            self.attach(self._write_frame, interval=loginterval)
+        self._log_target = logfile
+        self._log_header_written = False
+        if logfile is not None:
+            self.attach(self._log, interval=loginterval)
+        self._relax()
+
+    # ------------------------------------------------------------ state
+    def get_time(self) -> float:
+        return self.time
+
+    @property
+    def terminated(self) -> bool:
+        return self.stop_reason is not None
+
+    def todict(self) -> dict:
+        return {
+            "type": self.kind,
+            "dt": self.dt,
+            "alpha": self.alpha,
+            "b_mf": self.b_mf,
+            "fmax": self.fmax,
+            "minimizer": self.minimizer,
+            "variant": self.variant,
+            "switch_fmax": self.switch_fmax,
+            "loginterval": self.loginterval,
+            "properties": list(self.properties),
+            "min_bubbles": self.min_bubbles,
+            "epsilon": float(self.calc.parameters["epsilon"]),
+        }
+
+    @classmethod
+    def resume(cls, trajectory: str | os.PathLike, **overrides) -> QuasistaticRipening:
+        """Continue a run from the last good frame of its trajectory (appending to it).
+
+        The frame is a stored minimum (or, for :class:`ImplicitRipening`, the
+        exact state at a frame time), so the continuation is bit-identical to
+        an uninterrupted run. ``overrides`` may change constructor arguments.
+        """
+        path = Path(trajectory)
+        if not path.exists() or count_frames(path) == 0:
+            raise FoamTrajectoryError(f"{path}: no frame to resume from")
+        atoms = read(path, -1)
+        params = atoms.info.get("dynamics")
+        if not isinstance(params, dict) or params.get("type") != cls.kind:
+            raise FoamTrajectoryError(f"{path}: last frame holds no {cls.__name__} parameters; cannot resume")
+        kwargs = {k: v for k, v in params.items() if k not in ("type", "epsilon", "properties", "h")}
+        if cls.kind == QuasistaticRipening.kind:
+            kwargs.setdefault("minimizer", "fire")  # frames from before the option were FIRE's
+        if "properties" in params:
+            kwargs["properties"] = tuple(params["properties"])
+        kwargs.update(trajectory=path, append_trajectory=True)
+        kwargs.update(overrides)
+        atoms.calc = BubbleCalculator(epsilon=params.get("epsilon", 1.0))
+        removed = atoms.info.pop("removed", [])
+        dyn = cls(atoms, **kwargs)
+        dyn.removals = [tuple(r) for r in removed]
+        if "h" in params:
+            dyn.h = float(params["h"])
+        dyn._started = True  # the frame we resume from is already in the file
+        return dyn
+
+    # ------------------------------------------------------- stepping
+    def _relax(self) -> None:
+        res = minimize(
+            self.atoms,
+            fmax=self.fmax,
+            minimizer=self.minimizer,
+            switch_fmax=self.switch_fmax,
+            steps=self.fire_steps,
+            variant=self.variant,
+        )
+        if not res.converged:
+            raise RuntimeError(
+                f"QR minimisation at t = {self.time:g} ended '{res.reason}' after {res.steps} steps "
+                f"without reaching max|F| < {self.fmax:g}; raise fire_steps or check the foam"
+            )
+        self.fire_steps_total += res.fire_steps
+        self.cg_steps_total += res.cg_steps
+        self.last_work = (res.fire_steps, res.cg_steps)
+
+    def _forces_and_rates(self) -> tuple[np.ndarray, np.ndarray]:
+        """Forces and dV_i/dt at the current positions and radii (one fused pass)."""
+        st = self.calc.state(self.atoms)
+        nl = self.calc.nl
+        n = st.n
+        forces = np.zeros((n, 3))
+        pair = np.zeros(n)
+        status = np.full(2, -1, dtype=np.int64)
+        kernels.forces_flux(
+            st.positions,
+            st.radii,
+            1.0 / st.radii,
+            st.box.H,
+            st.box.Hinv,
+            st.box.ortho,
+            self.dim,
+            nl.offsets,
+            nl.partners,
+            float(self.calc.parameters["epsilon"]),
+            forces,
+            pair,
+            status,
+        )
+        raise_if_coincident(status, st.positions)
+        dv = np.zeros(n)
+        apply_rate_law(pair, st.radii, float(st.radii.mean()), self.alpha, self.b_mf, dv)
+        return forces, dv
+
+    def _ripen(self, h: float, dv: np.ndarray) -> bool:
+        """Advance the volumes by h dV/dt, remove vanished bubbles; False if the run must stop."""
+        atoms = self.atoms
+        radii = atoms.arrays[RADII].copy()
+        self.vol += h * dv
+        self.time += h
+        if np.any(self.vol <= 0.0):
+            removed = np.zeros(len(self.vol), dtype=np.int64)
+            box = self.box
+            remove_vanished(self.vol, atoms.positions, radii, box.H, box.Hinv, box.ortho, removed, 0)
+            gone = np.flatnonzero(self.vol <= 0.0)
+            tags = atoms.get_tags()
+            for k in gone:
+                self.removals.append((self.time, int(tags[k]), float(radii[k])))
+            keep = self.vol > 0.0
+            del atoms[gone.tolist()]
+            self.vol = self.vol[keep]
+            self._removed_in_step = True
+        new_radii = np.empty(len(self.vol))
+        _, top1, top2 = radii_from_volumes(self.vol, new_radii, self.dim)
+        atoms.arrays[RADII][:] = new_radii
+        atoms.info["time"] = self.time
+        if len(atoms) < self.min_bubbles:
+            self.stop_reason = "too_few"
+            return False
+        if top1 + top2 >= self.box.min_height / 2:
+            self.stop_reason = "spanning"
+            return False
+        return True
+
+    def step(self) -> None:
+        if self.terminated:
+            return
+        _, dv = self._forces_and_rates()
+        if self._ripen(self.dt, dv):
+            self._relax()
+
+    def irun(self, steps: int = 50):
+        self.max_steps = self.nsteps + steps
+        if self.nsteps == 0 or not getattr(self, "_started", False):
+            self._started = True
+            self.call_observers()
+        yield self.terminated
+        while self.nsteps < self.max_steps and not self.terminated:
+            self.step()
+            if self.terminated:
+                break
+            self.nsteps += 1
+            self.atoms.info["step"] = self.nsteps
+            self.call_observers()
+            yield False
+
+    def run(self, steps: int = 50) -> bool:
+        for _ in self.irun(steps):
+            pass
+        return not self.terminated
+
+    def run_until(self, t_end: float) -> bool:
+        return self.run(max(int(round((t_end - self.time) / self.dt)), 0))
+
+    def scramble(self, seed: int | None = None) -> None:
+        """Random positions (radii, ids kept), then relax to the first minimum: the mechanical perturbation."""
+        self.atoms.positions = random_positions(self.atoms, np.random.default_rng(seed))
+        self._relax()
+
+    # ------------------------------------------------------ frames, log
+    def _write_frame(self) -> None:
+        atoms = self.atoms
+        res = {"energy": atoms.get_potential_energy()}
+        for prop, getter in (
+            ("energies", atoms.get_potential_energies),
+            ("stresses", atoms.get_stresses),
+            ("stress", atoms.get_stress),
+            ("forces", atoms.get_forces),
+        ):
+            if prop in self.properties:
+                res[prop] = getter()
+        saved = atoms.calc
+        atoms.info["volumes"] = self.vol.copy()
+        atoms.info["dynamics"] = self.todict()
+        atoms.info["time"] = self.time
+        atoms.info["step"] = self.nsteps
+        atoms.info["removed"] = [list(r) for r in self.removals]
+        atoms.calc = SinglePointCalculator(atoms, **res)
+        try:
+            self._writer.write(atoms)
+        finally:
+            atoms.calc = saved
+            for key in ("volumes", "dynamics", "removed"):
+                atoms.info.pop(key, None)
+
+    def _log(self) -> None:
+        atoms = self.atoms
+        n = len(atoms)
+        z = self.calc.get_coordination(atoms)
+        line = ""
+        if not self._log_header_written:
+            line = f"# {'time':>10} {'step':>8} {'N':>6} {'U/N':>14} {'<a>':>9} {'<z>':>7} {'work':>17}\n"
+            self._log_header_written = True
+        a, b = self.last_work
+        line += (
+            f"{self.time:12.4f} {self.nsteps:8d} {n:6d} {atoms.get_potential_energy() / n:14.6e} "
+            f"{atoms.arrays[RADII].mean():9.5f} {z.mean():7.3f} {a:8d} {b:8d}\n"
+        )
+        if self._log_target == "-":
+            print(line, end="")
+        elif hasattr(self._log_target, "write"):
+            self._log_target.write(line)
+        else:
+            with open(self._log_target, "a") as fh:
+                fh.write(line)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+        super().close()
+
+
+class ImplicitRipening(QuasistaticRipening):
+    """Viscous ripening at small xi by adaptive implicit Euler steps, each a minimisation.
+
+    Integrates ``xi dr/dt = F`` with the ripening law by backward Euler
+    (see the module docstring): every sub-step minimises
+    U(r; a_{n+1}) + (xi / 2h) |r - r_n|^2 by conjugate gradients, and h is
+    chosen so that the estimated local error of every bubble's position,
+    (h / 2 xi) |F_i(r_{n+1}) - F_i(r_n)|, stays below ``atol``. Stable for
+    any h; accurate to first order in h where the error control lets h grow.
+    One :meth:`step` advances to the next frame time (``frame_dt``).
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        The foam (start from a minimum, as the paper does).
+    xi : float
+        Viscous damping factor (> 0; xi = 0 is :class:`QuasistaticRipening`).
+    frame_dt : float
+        Simulated time between frames, log lines and observer calls (default 0.1).
+    atol : float
+        Local error target per sub-step for every bubble's position (length
+        units, default 1e-4, ~2e-4 mean radii). The speed-accuracy chart of
+        docs/benchmarks.md shows what each value buys.
+    h_min, h_max : float or None
+        Bounds of the sub-step (defaults: the paper's step xi / 10, and 0.05,
+        half the QR step that converges its exponents).
+    alpha, b_mf, trajectory, logfile, properties, min_bubbles, append_trajectory
+        As for :class:`QuasistaticRipening`.
+    solve_steps : int
+        Budget of CG iterations per sub-step.
+    """
+
+    kind = "implicit-ripening"
+
+    def __init__(
+        self,
+        atoms: Atoms,
+        xi: float,
+        frame_dt: float = 0.1,
+        atol: float = 1e-4,
+        h_min: float | None = None,
+        h_max: float | None = 0.05,
+        alpha: float = 0.05,
+        b_mf: float = 0.04,
+        trajectory: str | os.PathLike | None = None,
+        logfile: IO | str | None = None,
+        loginterval: int = 1,
+        properties: tuple[str, ...] = DEFAULT_FRAME_PROPERTIES,
+        min_bubbles: int | None = None,
+        append_trajectory: bool = False,
+        solve_steps: int = 1_000_000,
+    ):
+        _check_positive(xi=xi, frame_dt=frame_dt, atol=atol)
+        self.xi = float(xi)
+        self.atol = float(atol)
+        self.h_min = self.xi / 10 if h_min is None else float(h_min)
+        self.h_max = float(frame_dt) if h_max is None else min(float(h_max), float(frame_dt))
+        _check_positive(h_min=self.h_min, h_max=self.h_max)
+        if self.h_min > self.h_max:
+            raise ValueError(f"h_min={self.h_min:g} exceeds h_max={self.h_max:g}")
+        self.solve_steps = int(solve_steps)
+        self.h = self.h_min
+        self.n_substeps = 0
+        self.n_rejected = 0
+        self.last_work = (0, 0)
+        self._prev_step: np.ndarray | None = None
+        QuasistaticRipening.__init__(
+            self,
+            atoms,
+            dt=frame_dt,
+            alpha=alpha,
+            b_mf=b_mf,
+            trajectory=trajectory,
+            logfile=logfile,
+            loginterval=loginterval,
+            properties=properties,
+            min_bubbles=min_bubbles,
+            append_trajectory=append_trajectory,
+        )
+
+    def _relax(self) -> None:
+        """No minimisation at the start: the dynamics starts where the atoms are."""
+
+    def todict(self) -> dict:
+        d = QuasistaticRipening.todict(self)
+        for key in ("fmax", "minimizer", "variant", "switch_fmax"):
+            d.pop(key)
+        d.update(type=self.kind, xi=self.xi, frame_dt=self.dt, atol=self.atol, h_min=self.h_min, h_max=self.h_max)
+        d["h"] = self.h
+        d.pop("dt")
+        return d
+
+    def _solve(self, h: float, start: np.ndarray) -> tuple[str, int]:
+        c = self.xi / h
+        # the residual that moves a position by ~atol / 100: g / (lambda + c) <= g / c
+        tol = max(0.01 * c * self.atol, 1e-14)
+        return proximal_relax(self.atoms, c, start, fmax=tol, steps=self.solve_steps)
+
+    def _substep(self, h: float, forces0: np.ndarray, dv: np.ndarray) -> float | None:
+        """Try one sub-step of length h; returns the error estimate, or None if it was taken with a removal."""
+        atoms = self.atoms
+        r0 = atoms.positions.copy()
+        guess = r0 if self._prev_step is None else r0 + self._prev_step * (h / self._prev_h)
+        self._removed_in_step = False
+        if not self._ripen(h, dv):
+            return None
+        if self._removed_in_step:  # removals change the arrays: take the step, no error test
+            keep = np.isin(self._tags_before, atoms.get_tags())
+            r0, guess = r0[keep], guess[keep]
+            forces0 = forces0[keep]
+        atoms.positions = guess
+        reason, its = self._solve(h, r0)
+        self.last_work = (self.last_work[0] + 1, self.last_work[1] + its)
+        if reason != "converged":
+            raise RuntimeError(
+                f"implicit step at t = {self.time:g} (h = {h:g}) ended '{reason}' after {its} iterations"
+            )
+        forces1 = atoms.get_forces()
+        err = 0.5 * h / self.xi * float(np.sqrt(((forces1 - forces0) ** 2).sum(axis=1)).max())
+        self._last_r0 = r0
+        return None if self._removed_in_step else err
+
+    def step(self) -> None:
+        """Advance to the next frame time by error-controlled implicit sub-steps."""
+        if self.terminated:
+            return
+        t_end = (round(self.time / self.dt) + 1) * self.dt  # frames on exact multiples of frame_dt
+        self.last_work = (0, 0)
+        while self.time < t_end - 1e-9 * self.dt and not self.terminated:
+            forces0, dv = self._forces_and_rates()
+            h_req = self.h
+            h = min(h_req, t_end - self.time)
+            saved = (self.atoms.positions.copy(), self.atoms.arrays[RADII].copy(), self.vol.copy(), self.time)
+            self._tags_before = self.atoms.get_tags().copy()
+            err = self._substep(h, forces0, dv)
+            if self.terminated:
+                return
+            if err is not None and err > self.atol and h > self.h_min * (1 + 1e-12):
+                pos, radii, vol, t = saved  # reject: back to the start of the sub-step, shorter h
+                self.atoms.positions = pos
+                self.atoms.arrays[RADII][:] = radii
+                self.vol, self.time = vol, t
+                self.atoms.info["time"] = t
+                self.h = max(self.h_min, h * max(0.2, 0.9 * np.sqrt(self.atol / err)))
+                self.n_rejected += 1
+                continue
+            self.n_substeps += 1
+            self._prev_step = None if self._removed_in_step else self.atoms.positions - self._last_r0
+            self._prev_h = h
+            grow = 2.0 if not err else min(2.0, max(0.2, 0.9 * np.sqrt(self.atol / err)))
+            # a sub-step cut short by the frame time says nothing against the step asked for
+            base, grow = (h_req, min(grow, 1.0)) if h < h_req else (h, grow)
+            self.h = float(np.clip(base * grow, self.h_min, self.h_max))
+        self.time = t_end
+        self.atoms.info["time"] = self.time
+
+    def scramble(self, seed: int | None = None) -> None:
+        """Random positions (radii, ids kept); the dynamics then relaxes them at its own, viscous pace."""
+        self.atoms.positions = random_positions(self.atoms, np.random.default_rng(seed))
+        self._prev_step = None
+        self.h = self.h_min
+
+
+def _check_positive(**values: float) -> None:
+    for name, value in values.items():
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name}={value!r}: must be finite and > 0")
