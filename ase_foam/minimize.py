@@ -72,6 +72,14 @@ def _dot(a, b):
 
 
 @njit(cache=True)
+def _precondition(minv, forces, out):
+    """out_i = M_i^-1 F_i with the per-bubble 3x3 blocks ``minv``."""
+    for i in range(forces.shape[0]):
+        for a in range(3):
+            out[i, a] = minv[i, a, 0] * forces[i, 0] + minv[i, a, 1] * forces[i, 1] + minv[i, a, 2] * forces[i, 2]
+
+
+@njit(cache=True)
 def _add_proximal(pos, ref, c, forces, dim):
     """Add the proximal term (c/2)|r - ref|^2 to forces; return its energy."""
     e = 0.0
@@ -123,7 +131,7 @@ def cg_steps(
     at ``pos`` on entry and on exit; ``direction`` carries the search
     direction between calls and ``state[1] != 0`` asks for a restart along
     the force. ``trial``, ``f_trial`` and ``hd`` are (N, 3) work arrays;
-    ``minv`` (N,) is the inverse of the diagonal preconditioner.
+    ``minv`` (N, 3, 3) holds the inverse preconditioner blocks.
     """
     n = pos.shape[0]
     energy = state[0]
@@ -147,9 +155,7 @@ def cg_steps(
             break
         gd = _dot(fl, dl)
         if restart or gd <= 0.0:
-            for i in range(n):
-                for a in range(3):
-                    direction[i, a] = minv[i] * forces[i, a]
+            _precondition(minv, forces, direction)
             gd = _dot(fl, dl)
             restart = False
             steepest = True
@@ -205,24 +211,18 @@ def cg_steps(
             restart = True
             continue
         # preconditioned Polak-Ribiere+ (beta >= 0 restarts when progress stalls)
-        fz_old = 0.0
-        for i in range(n):
-            for a in range(3):
-                z_old[i, a] = minv[i] * forces[i, a]
-                fz_old += forces[i, a] * z_old[i, a]
+        _precondition(minv, forces, z_old)
+        fz_old = _dot(fl, z_old.reshape(-1))
         pl[:] = tl
         fl[:] = ftl
         energy = e1
-        num = 0.0
-        for i in range(n):
-            for a in range(3):
-                num += forces[i, a] * (minv[i] * forces[i, a] - z_old[i, a])
-        beta = num / fz_old if fz_old > 0.0 else 0.0
+        _precondition(minv, forces, f_trial)  # f_trial is free again: z_new
+        zl = f_trial.reshape(-1)
+        beta = (_dot(fl, zl) - _dot(fl, z_old.reshape(-1))) / fz_old if fz_old > 0.0 else 0.0
         if beta < 0.0:
             beta = 0.0
-        for i in range(n):
-            for a in range(3):
-                direction[i, a] = minv[i] * forces[i, a] + beta * direction[i, a]
+        for k in range(3 * n):
+            dl[k] = zl[k] + beta * dl[k]
         steps += 1
     state[0] = energy
     state[1] = 1.0 if restart else 0.0
@@ -230,10 +230,13 @@ def cg_steps(
 
 
 def jacobi_preconditioner(calc: BubbleCalculator, st, shift: float = 0.0) -> np.ndarray:
-    """Inverse diagonal stiffness 1 / (sum_j V''_ij + shift) per bubble, fixed for one CG run.
+    """Per-bubble inverse stiffness 1 / (sum_j V''_ij + shift), as (N, 3, 3) blocks, fixed for one CG run.
 
-    Bubbles without contacts get the median stiffness, so a rattler moves at
-    the typical rate rather than an unbounded one.
+    Bubbles with little or no contact get the median stiffness, so a rattler
+    moves at the typical rate rather than an unbounded one. (Measured: this
+    scalar Jacobi saves ~15% of the iterations at N = 1000; 3x3 blocks of the
+    Gauss-Newton Hessian cost 3-10x more iterations, as they let poorly held
+    bubbles slide far along their soft, often negatively curved, directions.)
     """
     pairs, _ = calc.get_contacts()
     n = st.n
@@ -241,7 +244,9 @@ def jacobi_preconditioner(calc: BubbleCalculator, st, shift: float = 0.0) -> np.
     c = float(calc.parameters["epsilon"]) / (s * s)
     k = np.bincount(pairs[:, 0], c, n) + np.bincount(pairs[:, 1], c, n)
     floor = float(np.median(k[k > 0])) if np.any(k > 0) else 1.0
-    return 1.0 / (np.maximum(k, floor) + shift)
+    eye = np.eye(3)
+    eye[st.box.dim :, st.box.dim :] = 0.0
+    return (1.0 / (np.maximum(k, floor) + shift))[:, None, None] * eye
 
 
 def proximal_relax(
@@ -431,7 +436,7 @@ class CG(Optimizer):
         else:
             restart = 0.0
         work = np.zeros((4, n, 3))
-        minv = jacobi_preconditioner(calc, st) if self.precondition else np.ones(n)
+        minv = jacobi_preconditioner(calc, st) if self.precondition else np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
         state = np.array([atoms.get_potential_energy(), restart])
         status = np.full(2, -1, dtype=np.int64)
         eps = float(calc.parameters["epsilon"])
