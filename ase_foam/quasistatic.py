@@ -411,7 +411,7 @@ class ImplicitRipening(QuasistaticRipening):
         Simulated time between frames, log lines and observer calls (default 0.1).
     atol : float
         Local error target per sub-step for every bubble's position (length
-        units, default 1e-4, ~2e-4 mean radii). The speed-accuracy chart of
+        units, default 1e-3, ~2e-3 mean radii). The speed-accuracy chart of
         docs/benchmarks.md shows what each value buys.
     h_min, h_max : float or None
         Bounds of the sub-step (defaults: the paper's step xi / 10, and 0.05,
@@ -420,6 +420,9 @@ class ImplicitRipening(QuasistaticRipening):
         As for :class:`QuasistaticRipening`.
     solve_steps : int
         Budget of CG iterations per sub-step.
+    solve_rtol : float
+        Each sub-step is solved until its residual can move no bubble by more
+        than ``solve_rtol * atol`` (default 0.1).
     """
 
     kind = "implicit-ripening"
@@ -429,7 +432,7 @@ class ImplicitRipening(QuasistaticRipening):
         atoms: Atoms,
         xi: float,
         frame_dt: float = 0.1,
-        atol: float = 1e-4,
+        atol: float = 1e-3,
         h_min: float | None = None,
         h_max: float | None = 0.05,
         alpha: float = 0.05,
@@ -441,8 +444,10 @@ class ImplicitRipening(QuasistaticRipening):
         min_bubbles: int | None = None,
         append_trajectory: bool = False,
         solve_steps: int = 1_000_000,
+        solve_rtol: float = 0.1,
     ):
-        _check_positive(xi=xi, frame_dt=frame_dt, atol=atol)
+        _check_positive(xi=xi, frame_dt=frame_dt, atol=atol, solve_rtol=solve_rtol)
+        self.solve_rtol = float(solve_rtol)
         self.xi = float(xi)
         self.atol = float(atol)
         self.h_min = self.xi / 10 if h_min is None else float(h_min)
@@ -454,6 +459,7 @@ class ImplicitRipening(QuasistaticRipening):
         self.h = self.h_min
         self.n_substeps = 0
         self.n_rejected = 0
+        self.n_cg_iterations = 0
         self.last_work = (0, 0)
         self._prev_step: np.ndarray | None = None
         QuasistaticRipening.__init__(
@@ -484,8 +490,8 @@ class ImplicitRipening(QuasistaticRipening):
 
     def _solve(self, h: float, start: np.ndarray) -> tuple[str, int]:
         c = self.xi / h
-        # the residual that moves a position by ~atol / 100: g / (lambda + c) <= g / c
-        tol = max(0.01 * c * self.atol, 1e-14)
+        # a residual g moves a position by g / (lambda + c) <= g / c: solve to solve_rtol * atol
+        tol = max(self.solve_rtol * c * self.atol, 1e-14)
         return proximal_relax(self.atoms, c, start, fmax=tol, steps=self.solve_steps)
 
     def _substep(self, h: float, forces0: np.ndarray, dv: np.ndarray) -> float | None:
@@ -503,6 +509,7 @@ class ImplicitRipening(QuasistaticRipening):
         atoms.positions = guess
         reason, its = self._solve(h, r0)
         self.last_work = (self.last_work[0] + 1, self.last_work[1] + its)
+        self.n_cg_iterations += its
         if reason != "converged":
             raise RuntimeError(
                 f"implicit step at t = {self.time:g} (h = {h:g}) ended '{reason}' after {its} iterations"

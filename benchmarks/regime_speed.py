@@ -1,0 +1,341 @@
+"""Quasistatic and small-xi ripening: the new methods against the paper's, in speed and in statistics.
+
+Usage::
+
+    python benchmarks/regime_speed.py timing    # side-by-side cost (~15 min on one core)
+    python benchmarks/regime_speed.py runs      # the ensembles (resumable; hours of CPU at full size)
+    python benchmarks/regime_speed.py stats     # statistics of whatever runs exist
+    python benchmarks/regime_speed.py all       # all three
+    options: --n 1000 --seeds 1 2 3 4 --t-qr 100 --t-xi 200 --runs benchmarks/_runs --quick
+
+Protocols (N = 1000, 3D, phi = 0.75, Weibull radii, the same radii for every
+seed, FIRE-relaxed starts that differ by seeded random positions):
+
+* QR, the paper's: ripening step dt = 0.1, FIRE 2.0 to max|F| < 1e-10 (``minimizer="fire"``);
+* QR, new: the same FIRE to 1e-5, then CG to 1e-10 (``minimizer="fire+cg"``);
+* xi = 1e-3 and 1e-4, the paper's: explicit Euler at dt = xi / 10;
+* xi = 1e-3 and 1e-4, new: :class:`~ase_foam.quasistatic.ImplicitRipening`
+  (adaptive backward Euler, each step a CG minimisation), atol = 1e-3.
+
+``timing`` runs each pair from the same state, alternating one time unit of
+each, and reports simulated time per wall-clock hour (and its ratio); for
+xi it also reports the short-horizon error of both against a converged
+reference (Euler at dt = xi / 40), RMS in mean radii at t = 0.3 and 1.
+``runs`` makes the ensembles: seeds x t_end per protocol, frames every 0.1,
+resumable (re-running continues each run from its last frame).
+``stats`` compares, per pair, over the seeds: mean U/N, <z>, rattler
+fraction, removal rate, strain and stress MSDs at lags 0.1, 1 and 10, the
+energy-drop distribution (two-sample Kolmogorov-Smirnov on the pooled
+relative drops, Delta t = 1) and the drop tail fraction; "agree" means the
+difference is within twice the combined seed-to-seed standard error.
+
+Output: benchmarks/results/regime_speed.json (parts merged).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import RESULTS, machine, single_thread  # noqa: E402
+
+single_thread()
+
+import numpy as np  # noqa: E402
+
+OUT = RESULTS / "regime_speed.json"
+RUNS = Path(__file__).parent / "_runs"
+RADII_SEED = 0
+ATOL = 1e-3
+LAGS = (0.1, 1.0, 10.0)
+
+
+# ------------------------------------------------------------------ states
+def start_state(n: int, seed: int):
+    """The relaxed starting foam of one seed (cached under the runs folder)."""
+    from ase_foam import io as fio
+    from ase_foam.build import random_foam, weibull_radii
+    from ase_foam.protocols import relax
+
+    path = RUNS / f"start_n{n}_s{seed}.traj"
+    if path.exists():
+        return fio.read(path)
+    atoms = random_foam(n, phi=0.75, dim=3, seed=seed, radii=weibull_radii(n, seed=RADII_SEED))
+    relax(atoms)
+    atoms.info["time"] = 0.0
+    RUNS.mkdir(parents=True, exist_ok=True)
+    fio.write(path, atoms)
+    return atoms
+
+
+def make(protocol: str, atoms, trajectory=None):
+    """The dynamics object of a protocol name: qr-fire, qr-fire+cg, euler-<xi>, implicit-<xi>."""
+    from ase_foam import BubbleCalculator
+    from ase_foam.dynamics import RipeningDynamics
+    from ase_foam.quasistatic import ImplicitRipening, QuasistaticRipening
+
+    atoms.calc = BubbleCalculator()
+    kind, _, arg = protocol.partition("-")
+    if kind == "qr":
+        dt = 0.1
+        if "@" in arg:
+            arg, dt = arg.split("@")[0], float(arg.split("@")[1])
+        return QuasistaticRipening(atoms, dt=dt, minimizer=arg, trajectory=trajectory)
+    xi = float(arg)
+    if kind == "euler":
+        return RipeningDynamics(atoms, xi=xi, integrator="euler", frame_dt=0.1, trajectory=trajectory)
+    if kind == "implicit":
+        return ImplicitRipening(atoms, xi=xi, atol=ATOL, frame_dt=0.1, trajectory=trajectory)
+    if kind == "ref":
+        return RipeningDynamics(atoms, xi=xi, integrator="euler", dt=xi / 40, frame_dt=0.1, stability="ignore")
+    raise ValueError(protocol)
+
+
+def work_of(dyn) -> dict:
+    out = {}
+    for key in ("fire_steps_total", "cg_steps_total", "n_substeps", "n_rejected", "n_cg_iterations"):
+        if hasattr(dyn, key):
+            out[key] = int(getattr(dyn, key))
+    if hasattr(dyn, "n_force_evaluations"):
+        out["force_evaluations"] = int(dyn.n_force_evaluations)
+    return out
+
+
+# ------------------------------------------------------------------ timing
+def timing(n: int, t_end: float) -> dict:
+    """Side by side from one state, alternating one time unit of each protocol.
+
+    QR and xi = 1e-3 run for ``t_end``, xi = 1e-4 (whose Euler is 10x dearer) for a quarter of it.
+    """
+    out = {}
+    pairs = {"qr": ("qr-fire", "qr-fire+cg", t_end)}
+    pairs["xi=0.001"] = ("euler-0.001", "implicit-0.001", t_end)
+    pairs["xi=0.0001"] = ("euler-0.0001", "implicit-0.0001", max(t_end / 4, 1.0))
+    for name, (old, new, t_end) in pairs.items():
+        runs = {}
+        for p in (old, new):
+            atoms = start_state(n, 1)
+            t0 = time.perf_counter()
+            dyn = make(p, atoms)
+            runs[p] = {"dyn": dyn, "atoms": atoms, "wall": 0.0, "setup": time.perf_counter() - t0}
+        t = 0.0
+        while t < t_end - 1e-9:
+            t = min(t + 1.0, t_end)
+            for p in (old, new):
+                r = runs[p]
+                t0 = time.perf_counter()
+                r["dyn"].run_until(t)
+                r["wall"] += time.perf_counter() - t0
+            print(f"  {name}: t = {t:g}  " + "  ".join(f"{p} {runs[p]['wall']:.1f} s" for p in runs), flush=True)
+        rec = {}
+        for p, r in runs.items():
+            rec[p] = {
+                "t": float(r["dyn"].get_time()),
+                "wall_s": r["wall"],
+                "time_per_hour": 3600.0 * float(r["dyn"].get_time()) / r["wall"],
+                "n_end": len(r["atoms"]),
+                **work_of(r["dyn"]),
+            }
+        rec["speedup"] = rec[new]["time_per_hour"] / rec[old]["time_per_hour"]
+        if name.startswith("xi"):
+            rec["short_horizon"] = short_horizon(n, old, new)
+        out[name] = rec
+        print(f"{name}: {new} / {old} = {rec['speedup']:.1f}x simulated time per hour", flush=True)
+    return out
+
+
+def _distance(a, b) -> float:
+    common, ia, ib = np.intersect1d(a.get_tags(), b.get_tags(), return_indices=True)
+    d = a.positions[ia] - b.positions[ib]
+    return float(np.sqrt(np.mean(np.sum(d**2, axis=1))) / b.arrays["radii"].mean())
+
+
+def short_horizon(n: int, old: str, new: str, horizons=(0.3, 1.0)) -> dict:
+    """RMS distance (mean radii) of each method to Euler at dt = xi/40, and the chaos floor."""
+    xi = float(old.split("-", 1)[1])
+    runs = {}
+    for p in (old, new, f"ref-{xi:g}", "floor"):
+        atoms = start_state(n, 1)
+        if p == "floor":
+            atoms.positions += 1e-9 * np.random.default_rng(9).standard_normal(atoms.positions.shape)
+        runs[p] = (make(f"ref-{xi:g}" if p == "floor" else p, atoms), atoms)
+    out = {"t": list(horizons)}
+    for key in (old, new, "floor"):
+        out[key] = []
+    for h in horizons:
+        snaps = {}
+        for p, (dyn, atoms) in runs.items():
+            dyn.run_until(h)
+            snaps[p] = atoms.copy()
+        ref = snaps[f"ref-{xi:g}"]
+        for key in (old, new, "floor"):
+            out[key].append(_distance(snaps[key], ref))
+    return out
+
+
+# -------------------------------------------------------------------- runs
+def run_one(protocol: str, n: int, seed: int, t_end: float) -> dict:
+    """Make or continue one ensemble member; returns its wall time and state."""
+    from ase_foam import io as fio
+    from ase_foam.dynamics import RipeningDynamics
+    from ase_foam.quasistatic import ImplicitRipening, QuasistaticRipening
+
+    path = RUNS / f"{protocol}_n{n}_s{seed}.traj"
+    side = path.with_suffix(".wall.json")
+    book = json.loads(side.read_text()) if side.exists() else {"wall_s": 0.0}
+    if path.exists() and fio.count_frames(path) > 0:
+        kind = protocol.split("-")[0]
+        cls = {"qr": QuasistaticRipening, "euler": RipeningDynamics, "implicit": ImplicitRipening}[kind]
+        dyn = cls.resume(path)
+    else:
+        dyn = make(protocol, start_state(n, seed), trajectory=path)
+    t = dyn.get_time()
+    while t < t_end - 1e-9 and not dyn.terminated:
+        t = min(np.floor(t + 1.0 + 1e-9), t_end)
+        t0 = time.perf_counter()
+        dyn.run_until(t)
+        book["wall_s"] += time.perf_counter() - t0
+        book["t"] = float(dyn.get_time())
+        book.update(work_of(dyn))
+        side.write_text(json.dumps(book))
+    book["stop"] = dyn.stop_reason
+    side.write_text(json.dumps(book))
+    dyn.close()
+    return book
+
+
+# ------------------------------------------------------------------- stats
+def _mean_sem(values) -> tuple[float, float]:
+    v = np.asarray(values, dtype=float)
+    return float(v.mean()), float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
+
+
+def observables(paths: list[Path], t_min: float, t_max: float) -> dict:
+    """Per-run observables over t in [t_min, t_max] (lists over runs)."""
+    from ase_foam.analysis import Coordination, EnergyDrops, FoamTrajectory, StrainMSD, StressMSD
+
+    runs = [FoamTrajectory.load(p).window(t_min, t_max) for p in paths]
+    obs = {"U/N": [], "<z>": [], "rattler_fraction": [], "removal_rate": []}
+    for r in runs:
+        obs["U/N"].append(float(np.mean(r.energy / r.n_bubbles)))
+        obs["removal_rate"].append(float((r.n_bubbles[0] - r.n_bubbles[-1]) / (r.times[-1] - r.times[0])))
+    coord = Coordination(runs).run().results
+    obs["<z>"] = [float(np.mean(z)) for z in coord.mean_z]
+    obs["rattler_fraction"] = [float(np.mean(f)) for f in coord.rattler_fraction]
+    for name, cls in (("strain", StrainMSD), ("stress", StressMSD)):
+        res = cls(runs, t_min=None).run().results
+        for lag in LAGS:
+            k = int(np.argmin(np.abs(res.lagtimes - lag)))
+            if abs(res.lagtimes[k] - lag) < 1e-6:
+                obs[f"{name}_msd({lag:g})"] = [float(m[k]) for m in res.msd_runs]
+    drops = [EnergyDrops([r], delta_t=1.0).run().results for r in runs]
+    obs["drop_tail_fraction"] = [float(d.tail_fraction) for d in drops]
+    obs["_drops"] = np.concatenate([d.drops for d in drops])
+    return obs
+
+
+def compare(old: dict, new: dict) -> dict:
+    from scipy.stats import ks_2samp
+
+    table = {}
+    for key in old:
+        if key.startswith("_") or key not in new:
+            continue
+        mo, so = _mean_sem(old[key])
+        mn, sn = _mean_sem(new[key])
+        se = float(np.hypot(so, sn))
+        table[key] = {
+            "old": mo,
+            "old_sem": so,
+            "new": mn,
+            "new_sem": sn,
+            "z": abs(mn - mo) / se if se > 0 else None,
+            "agree": bool(abs(mn - mo) <= 2 * se) if se > 0 else bool(mn == mo),
+        }
+    ks = ks_2samp(old["_drops"], new["_drops"])
+    table["drop_distribution_ks"] = {"statistic": float(ks.statistic), "p": float(ks.pvalue), "agree": ks.pvalue > 0.01}
+    return table
+
+
+def stats(n: int, seeds: list[int], t_qr: float, t_xi: float) -> dict:
+    out = {}
+    pairs = {"qr": ("qr-fire", "qr-fire+cg", t_qr)}
+    for xi in (1e-3, 1e-4):
+        pairs[f"xi={xi:g}"] = (f"euler-{xi:g}", f"implicit-{xi:g}", t_xi)
+    for name, (old, new, t_max) in pairs.items():
+        paths = {p: [RUNS / f"{p}_n{n}_s{s}.traj" for s in seeds] for p in (old, new)}
+        have = {p: [q for q in v if q.exists()] for p, v in paths.items()}
+        if min(len(v) for v in have.values()) < 2:
+            print(f"{name}: fewer than 2 runs of each protocol under {RUNS}; skipped")
+            continue
+        from ase_foam.analysis import FoamTrajectory
+
+        reach = min(FoamTrajectory.load(q).times[-1] for v in have.values() for q in v)
+        t_hi = min(t_max, reach)
+        t_min = round(0.1 * t_hi, 6)  # the start-up transient is left out
+        o = observables(have[old], t_min, t_hi)
+        m = observables(have[new], t_min, t_hi)
+        books = {p: [json.loads(q.with_suffix(".wall.json").read_text()) for q in v] for p, v in have.items()}
+        cost = {p: 3600.0 * sum(b["t"] for b in bs) / sum(b["wall_s"] for b in bs) for p, bs in books.items()}
+        table = compare(o, m)
+        out[name] = {
+            "window": [t_min, t_hi],
+            "seeds": {p: len(v) for p, v in have.items()},
+            "time_per_hour": cost,
+            "speedup": cost[new] / cost[old],
+            "table": table,
+            "all_agree": all(v["agree"] for v in table.values()),
+        }
+        print(f"{name}: window {t_min:g}-{t_hi:g}, {out[name]['seeds']}, all agree: {out[name]['all_agree']}")
+        for key, v in table.items():
+            if "old" in v:
+                print(f"   {key:22s} {v['old']:.4g} +- {v['old_sem']:.2g}   {v['new']:.4g} +- {v['new_sem']:.2g}")
+            else:
+                print(f"   {key:22s} KS p = {v['p']:.3g}")
+    return out
+
+
+def merge(part: str, payload) -> None:
+    data = json.loads(OUT.read_text()) if OUT.exists() else {}
+    data[part] = payload
+    data.setdefault("machine", {}).update(machine())
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text(json.dumps(data, indent=1, default=float))
+
+
+def main(argv=None) -> None:
+    global RUNS
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("part", choices=("timing", "runs", "stats", "all"))
+    ap.add_argument("--n", type=int, default=1000)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4])
+    ap.add_argument("--t-qr", type=float, default=100.0)
+    ap.add_argument("--t-xi", type=float, default=200.0)
+    ap.add_argument("--t-timing", type=float, default=20.0, help="simulated time of each QR timing run")
+    ap.add_argument("--protocols", nargs="+", default=None, help="runs: only these protocols")
+    ap.add_argument("--runs", type=Path, default=RUNS)
+    ap.add_argument("--quick", action="store_true", help="N = 250, 2 seeds, short runs (a smoke test)")
+    a = ap.parse_args(argv)
+    RUNS = a.runs
+    if a.quick:
+        a.n, a.seeds, a.t_qr, a.t_xi, a.t_timing = 250, a.seeds[:2], 5.0, 5.0, 2.0
+    if a.part in ("timing", "all"):
+        merge("timing", {"n": a.n, **timing(a.n, a.t_timing)})
+    if a.part in ("runs", "all"):
+        protocols = a.protocols or ["qr-fire", "qr-fire+cg", "euler-0.001", "implicit-0.001"]
+        for p in protocols:
+            t_end = a.t_qr if p.startswith("qr") else a.t_xi
+            for s in a.seeds:
+                book = run_one(p, a.n, s, t_end)
+                print(f"{p} seed {s}: t = {book.get('t', 0):g}, {book['wall_s']:.0f} s", flush=True)
+    if a.part in ("stats", "all"):
+        merge("stats", {"n": a.n, **stats(a.n, a.seeds, a.t_qr, a.t_xi)})
+    print(f"wrote {OUT}")
+
+
+if __name__ == "__main__":
+    main()
