@@ -48,7 +48,7 @@ from ase.calculators.singlepoint import SinglePointCalculator
 from ase.md.md import MolecularDynamics
 
 from . import kernels
-from .calculator import BubbleCalculator, raise_if_coincident
+from .calculator import BubbleCalculator, foam_state, raise_if_coincident
 from .geometry import RADII, box_of
 from .io import FoamTrajectoryError, FoamTrajectoryWriter, count_frames, read
 from .minimize import MINIMIZERS, minimize, proximal_relax
@@ -301,9 +301,21 @@ class QuasistaticRipening(MolecularDynamics):
             return False
         return True
 
+    def _restart_point(self) -> None:
+        """Make this state a restart point: the continuation from here must not depend on history.
+
+        A resumed run starts with a fresh neighbour list and no cached
+        results; so does every step of the uninterrupted one (the list order
+        sets the order of summation, and with it the last bits).
+        """
+        st = foam_state(self.atoms)
+        self.calc.nl.build(st.positions, st.radii, st.box)
+        self.calc.reset()
+
     def step(self) -> None:
         if self.terminated:
             return
+        self._restart_point()
         _, dv = self._forces_and_rates()
         if self._ripen(self.dt, dv):
             self._relax()
@@ -525,6 +537,8 @@ class ImplicitRipening(QuasistaticRipening):
             return
         t_end = (round(self.time / self.dt) + 1) * self.dt  # frames on exact multiples of frame_dt
         self.last_work = (0, 0)
+        self._restart_point()
+        self._prev_step = None  # no extrapolation across a frame: a resumed run has none
         while self.time < t_end - 1e-9 * self.dt and not self.terminated:
             forces0, dv = self._forces_and_rates()
             h_req = self.h
