@@ -48,8 +48,16 @@ def load_rules(path: str | None = None) -> dict:
     return json.loads(p.read_text())
 
 
-def choose_integrator(xi: float, n: int, rtol: float = 1e-3, rules: dict | None = None) -> Choice:
-    """Pick (method, dt, rtol) for damping ``xi``, ``n`` bubbles and accuracy target ``rtol``."""
+def choose_integrator(
+    xi: float, n: int, rtol: float = 1e-3, rules: dict | None = None, methods: tuple[str, ...] | None = None
+) -> Choice:
+    """Pick (method, dt, rtol) for damping ``xi``, ``n`` bubbles and accuracy target ``rtol``.
+
+    ``methods`` restricts the candidates (RipeningDynamics itself cannot be
+    "implicit", which is :class:`~ase_foam.quasistatic.ImplicitRipening`; use
+    :func:`ase_foam.dynamics.make_ripening` to let "auto" choose it). For
+    "implicit" the record's ``rtol`` is its ``atol``.
+    """
     if not (xi > 0 and math.isfinite(xi)):
         raise ValueError(f"xi={xi!r}: integrator='auto' needs a finite xi > 0")
     if not (0 < rtol < 1):
@@ -65,6 +73,8 @@ def choose_integrator(xi: float, n: int, rtol: float = 1e-3, rules: dict | None 
     candidates = []
     for r in table:
         if r["xi"] != near or not r.get("stable") or not r.get("within_error_bars"):
+            continue
+        if methods is not None and r["method"] not in methods:
             continue
         errors = [e for e in (r.get("short_horizon"), r.get("statistics_error")) if e is not None]
         if not errors or max(errors) > rtol:

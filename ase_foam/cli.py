@@ -140,10 +140,13 @@ def _add_dynamics_args(p):
     p.add_argument(
         "--integrator",
         default="euler",
-        choices=("euler", "heun", "rk4", "bs23", "ros1", "ros2", "auto"),
-        help="time integrator (default euler, the paper's; 'auto' picks one for --rtol)",
+        choices=("euler", "heun", "rk4", "bs23", "ros1", "ros2", "implicit", "auto"),
+        help="time integrator (default euler, the paper's; implicit: adaptive backward Euler by minimisation, "
+        "fastest at xi <= 1e-3; 'auto' picks one for --rtol)",
     )
-    p.add_argument("--rtol", type=float, default=1e-3, help="tolerance of bs23 / target accuracy of 'auto'")
+    p.add_argument(
+        "--rtol", type=float, default=1e-3, help="tolerance of bs23 / atol of implicit / target accuracy of 'auto'"
+    )
     p.add_argument("--t-end", type=float, default=100.0, help="simulated time to reach (default 100)")
     p.add_argument("--frame-dt", type=float, default=1.0, help="simulated time between frames (default 1)")
     p.add_argument("--no-ripening", action="store_true", help="relaxation only: radii fixed")
@@ -185,6 +188,8 @@ def cmd_ripen(args) -> int:
         kw.update(integrator=choice.method, dt=choice.dt)
         if choice.rtol is not None:
             kw["rtol"] = choice.rtol
+    if kw["integrator"] == "implicit" and kw.get("dt") is not None:
+        print("note: --dt is ignored by the implicit integrator (it chooses its steps; --rtol sets atol)")
     ripen(atoms, args.output, xi=args.xi, t_end=args.t_end, progress=not args.no_progress, logfile=args.log, **kw)
     print(f"wrote {args.output}")
     return 0
@@ -203,6 +208,8 @@ def cmd_qr(args) -> int:
         alpha=args.alpha,
         b_mf=args.b_mf,
         fmax=args.fmax,
+        minimizer=args.minimizer,
+        variant=args.variant,
     )
     print(f"wrote {args.output}")
     return 0
@@ -389,9 +396,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="TOML file with defaults ([ripen] table)")
     p.set_defaults(func=cmd_ripen, section="ripen")
 
-    p = sub.add_parser("qr", help="quasistatic ripening (xi = 0): ripen at a minimum, FIRE, repeat")
+    p = sub.add_parser("qr", help="quasistatic ripening (xi = 0): ripen at a minimum, relax, repeat")
     _add_build_args(p)
     p.add_argument("--dt", type=float, default=0.1, help="ripening time per step (default 0.1)")
+    p.add_argument(
+        "--minimizer",
+        default="fire+cg",
+        choices=("fire+cg", "fire"),
+        help="fire+cg (default): FIRE to |F| < 1e-5, then conjugate gradients; fire: FIRE all the way (the paper)",
+    )
+    p.add_argument(
+        "--variant", default="fire2", choices=("fire2", "fire"), help="FIRE 2.0 (default) or the original FIRE"
+    )
     p.add_argument("--t-end", type=float, default=100.0)
     p.add_argument("--alpha", type=float, default=0.05)
     p.add_argument("--b-mf", type=float, default=0.04)

@@ -156,7 +156,7 @@ class RipeningDynamics(MolecularDynamics):
         if integrator == "auto":
             from .autoselect import choose_integrator
 
-            self.auto_choice = choose_integrator(xi, len(atoms), rtol)
+            self.auto_choice = choose_integrator(xi, len(atoms), rtol, methods=tuple(I.METHODS))
             integrator = self.auto_choice.method
             dt = self.auto_choice.dt if dt is None else dt
             rtol = self.auto_choice.rtol or rtol
@@ -797,4 +797,49 @@ class RipeningDynamics(MolecularDynamics):
         return dyn
 
 
-from .quasistatic import ImplicitRipening, QuasistaticRipening  # noqa: E402, F401 (re-exported)
+from .quasistatic import ImplicitRipening, QuasistaticRipening  # noqa: E402 (re-exported)
+
+__all__ = [
+    "DynamicsDivergedError",
+    "ImplicitRipening",
+    "QuasistaticRipening",
+    "RipeningDynamics",
+    "UnstableTimeStepError",
+    "default_dt",
+    "make_ripening",
+    "resume_ripening",
+]
+
+
+def make_ripening(atoms: Atoms, xi: float, integrator: str = "euler", rtol: float = 1e-3, **kwargs):
+    """The viscous ripening dynamics for ``integrator``: RipeningDynamics or ImplicitRipening.
+
+    ``integrator="implicit"`` gives :class:`ImplicitRipening` (``rtol`` is its
+    ``atol``; RipeningDynamics-only arguments such as ``dt`` or ``stability``
+    are dropped); ``"auto"`` chooses among all methods, implicit included,
+    from the measured rules (:mod:`ase_foam.autoselect`); anything else is a
+    :class:`RipeningDynamics` integrator.
+    """
+    if integrator == "auto":
+        from .autoselect import choose_integrator
+
+        choice = choose_integrator(xi, len(atoms), rtol)
+        _log.info("integrator='auto' chose %s: %s", choice.method, choice.reason)
+        integrator = choice.method
+        if choice.dt is not None and kwargs.get("dt") is None:
+            kwargs["dt"] = choice.dt
+        rtol = choice.rtol or rtol
+    if integrator == "implicit":
+        keep = ("alpha", "b_mf", "trajectory", "logfile", "frame_dt", "properties", "min_bubbles", "append_trajectory")
+        if not kwargs.get("ripening", True):
+            raise ValueError("integrator='implicit' always ripens; use RipeningDynamics for ripening=False")
+        return ImplicitRipening(atoms, xi=xi, atol=rtol, **{k: v for k, v in kwargs.items() if k in keep})
+    return RipeningDynamics(atoms, xi=xi, integrator=integrator, rtol=rtol, **kwargs)
+
+
+def resume_ripening(trajectory: str | os.PathLike, **overrides):
+    """Resume whichever viscous dynamics wrote ``trajectory`` (RipeningDynamics or ImplicitRipening)."""
+    atoms = read(trajectory, -1)
+    kind = (atoms.info.get("dynamics") or {}).get("type")
+    cls = ImplicitRipening if kind == ImplicitRipening.kind else RipeningDynamics
+    return cls.resume(trajectory, **overrides)

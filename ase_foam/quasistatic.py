@@ -438,6 +438,7 @@ class ImplicitRipening(QuasistaticRipening):
     """
 
     kind = "implicit-ripening"
+    integrator = "implicit"
 
     def __init__(
         self,
@@ -487,6 +488,19 @@ class ImplicitRipening(QuasistaticRipening):
             min_bubbles=min_bubbles,
             append_trajectory=append_trajectory,
         )
+
+    @property
+    def frame_dt(self) -> float:
+        return self.dt
+
+    @property
+    def n_rebuilds(self) -> int:
+        return int(self.calc.nl.n_builds)
+
+    @property
+    def n_force_evaluations(self) -> int:
+        """Pair passes: two per CG iteration (forces, H d) and two per sub-step."""
+        return 2 * self.n_cg_iterations + 2 * (self.n_substeps + self.n_rejected)
 
     def _relax(self) -> None:
         """No minimisation at the start: the dynamics starts where the atoms are."""

@@ -12,7 +12,7 @@ import numpy as np
 from ase import Atoms
 
 from .calculator import BubbleCalculator
-from .dynamics import QuasistaticRipening, RipeningDynamics
+from .dynamics import QuasistaticRipening, RipeningDynamics, make_ripening, resume_ripening
 from .io import count_frames, read
 
 
@@ -79,13 +79,13 @@ def ripen(
     """
     out = Path(out)
     if resume and out.exists() and count_frames(out) > 0:
-        dyn = RipeningDynamics.resume(out, logfile=logfile)
+        dyn = resume_ripening(out, logfile=logfile)
     else:
         if atoms is None:
             raise ValueError("no starting foam: pass atoms, or resume=True with an existing trajectory")
         if atoms.calc is None:
             atoms.calc = BubbleCalculator()
-        dyn = RipeningDynamics(atoms, xi=xi, trajectory=out, logfile=logfile, **dyn_kwargs)
+        dyn = make_ripening(atoms, xi=xi, trajectory=out, logfile=logfile, **dyn_kwargs)
     t0 = dyn.get_time()
     bar = progress_bar(t_end, f"ripen xi={dyn.xi:g} {dyn.integrator}", progress)
     bar.update(t0)

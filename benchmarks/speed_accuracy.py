@@ -69,6 +69,8 @@ def method_grid(xi: float, quick: bool) -> list[dict]:
     ros = (10.0, 100.0) if quick else (3.0, 10.0, 30.0, 100.0)
     runs += [dict(method="ros2", dt=f * p, rtol=None) for f in ros if f * p <= 0.05]
     runs += [dict(method="ros1", dt=f * p, rtol=None) for f in ros[:1]]
+    if xi <= 1e-2:  # adaptive backward Euler by minimisation; rtol is its atol
+        runs += [dict(method="implicit", dt=None, rtol=r) for r in ((1e-3,) if quick else (1e-3, 3e-4, 1e-4))]
     return runs
 
 
@@ -100,12 +102,17 @@ def _record_run(state, xi, method, dt, rtol, t_end, frame_dt, perturb=0.0):
     atoms.calc = BubbleCalculator()
     if perturb:
         atoms.positions += perturb * np.random.default_rng(99).standard_normal(atoms.positions.shape)
-    kw = dict(xi=xi, integrator=method, stability="ignore")
-    if dt is not None:
-        kw["dt"] = dt
-    if rtol is not None:
-        kw.update(rtol=rtol, dt=paper_dt(xi))
-    dyn = RipeningDynamics(atoms, **kw)
+    if method == "implicit":
+        from ase_foam.quasistatic import ImplicitRipening
+
+        dyn = ImplicitRipening(atoms, xi=xi, atol=rtol, frame_dt=frame_dt)
+    else:
+        kw = dict(xi=xi, integrator=method, stability="ignore")
+        if dt is not None:
+            kw["dt"] = dt
+        if rtol is not None:
+            kw.update(rtol=rtol, dt=paper_dt(xi))
+        dyn = RipeningDynamics(atoms, **kw)
     times = np.round(np.arange(0.0, t_end + 1e-9, frame_dt), 10)
     frames = []
     t0 = time.perf_counter()
@@ -380,7 +387,7 @@ def charts(records: list[dict], smap: list[dict]) -> None:
     from matplotlib.ticker import LogFormatterSciNotation, LogLocator, NullFormatter
 
     fig, axes = plt.subplots(2, 4, figsize=(17, 7.5))
-    colors = {"euler": "C0", "heun": "C1", "rk4": "C2", "bs23": "C3", "ros1": "C5", "ros2": "C4"}
+    colors = {"euler": "C0", "heun": "C1", "rk4": "C2", "bs23": "C3", "ros1": "C5", "ros2": "C4", "implicit": "C6"}
     for col, xi in enumerate(XIS):
         paper = next((r for r in records if r["xi"] == xi and r.get("paper_choice")), None)
         for row, key in enumerate(("short_horizon", "mean_energy")):

@@ -26,6 +26,17 @@ def main():
         strain = StrainMSD(ripen_paths(study, args.scale, xi), t_min=c["t_min"]).run()
         bm = BubbleMSD(strain)
         for ax, tau in zip(axes, (1.0, 10.0), strict=True):
+            if tau > strain.results.tau_max:  # this run is too short for the lag: say so, do not fake it
+                ax.text(
+                    0.5,
+                    0.5,
+                    f"tau = {tau:g} > tau_max = {strain.results.tau_max:g}\n(run too short)",
+                    transform=ax.transAxes,
+                    ha="center",
+                    va="center",
+                    color=color,
+                )
+                continue
             a, y = bm.msd_times_radius(tau)
             edges = np.quantile(a, np.linspace(0, 1, 9))
             idx = np.clip(np.searchsorted(edges, a, side="right") - 1, 0, 7)

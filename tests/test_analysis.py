@@ -245,3 +245,36 @@ def test_mean_energy_at_matched_radius_and_radius_distribution():
     width = x[1] - x[0]
     assert np.sum(p) * width == pytest.approx(1.0)
     assert x.min() > 0.6 and x.max() < 1.4  # a/<a> spans 0.7 .. 1.3 in every frame
+
+
+def test_fits_use_the_si_windows_and_its_r2_acceptance():
+    T, N = 1001, 30
+    sig = np.zeros((T, N, 6))
+    sig[:, :, 3:] = np.cumsum(0.1 * RNG.standard_normal((T, N, 3)), axis=0)
+    frames = frames_from_arrays(10 + np.cumsum(0.05 * RNG.standard_normal((T, N, 3)), axis=0), stresses=sig)
+    strain = StrainMSD(frames, t_min=None).run()
+    stress = StressMSD(frames, t_min=None).run()
+    tau_max = strain.results.tau_max
+    # SI: strain over the last decade; stress over the half decade with the same lower limit
+    lo, hi = strain.fit().xrange
+    assert lo == pytest.approx(tau_max / 10, rel=0.15) and hi == tau_max
+    lo_s, hi_s = stress.fit().xrange
+    assert lo_s == pytest.approx(lo) and hi_s <= tau_max / 10**0.5 + 1e-9
+    assert stress.fit(window="last").xrange[1] == tau_max  # our former choice, kept as an option
+    assert strain.fit().accepted
+    # a curve with a kink is not a power law: the fit says so instead of passing silently
+    x = np.arange(1, 30, dtype=float)
+    kinked = np.where(x < 8, x**0.2, (8**0.2) * (x / 8) ** 3)
+    fake = StrainMSD(frames, t_min=None)
+    fake.results.lagtimes, fake.results.msd = x, kinked
+    with pytest.warns(UserWarning, match="R\\^2"):
+        fit = fake.fit()
+    assert not fit.accepted
+
+
+def test_msd_times_radius_refuses_a_lag_beyond_the_cut():
+    T, N = 101, 20
+    frames = frames_from_arrays(10 + np.cumsum(0.05 * RNG.standard_normal((T, N, 3)), axis=0))
+    bm = BubbleMSD(StrainMSD(frames, t_min=None).run())
+    with pytest.raises(ValueError, match="tau_max"):
+        bm.msd_times_radius(50.0)

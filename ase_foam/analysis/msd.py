@@ -139,11 +139,39 @@ class _EnsembleMSD:
         self.results.uncut_msd = msd_runs[:, 1:n].mean(axis=0)
         return self
 
-    def fit(self, decades: float | None = None):
-        """Power-law fit over the last ``decades`` of the cut MSD (paper: 1 for strain, 0.5 for stress)."""
+    def fit(self, decades: float | None = None, window: str | None = None, min_r2: float = 0.99):
+        """Power-law fit of the cut MSD, as the SI does it, with its R^2 acceptance.
+
+        ``window="si"`` (the default): the strain MSD over the last decade
+        [tau_max/10, tau_max]; the stress MSD over the half decade with the
+        same lower limit, [tau_max/10, tau_max/sqrt(10)] (SI, "Power-law
+        slopes"). ``window="last"``: the last ``decades`` (1 strain, 0.5
+        stress) before tau_max, our earlier choice; an explicit ``decades``
+        implies it. A fit with R^2 < ``min_r2`` (the SI's 0.99) is returned
+        with ``accepted = False`` and a warning saying so.
+        """
+        import dataclasses
+        import warnings
+
         from .rheology import fit_power_law
 
-        return fit_power_law(self.results.lagtimes, self.results.msd, decades=decades or self.default_decades)
+        lag, msd = self.results.lagtimes, self.results.msd
+        window = "last" if decades is not None else (window or "si")
+        if window not in ("si", "last"):
+            raise ValueError(f"window={window!r}: choose 'si' or 'last'")
+        tau_max = float(lag.max())
+        if window == "si":
+            fit = fit_power_law(lag, msd, xmin=tau_max / 10, xmax=tau_max / 10**self.si_offset_decades)
+        else:
+            fit = fit_power_law(lag, msd, decades=decades or self.default_decades)
+        fit = dataclasses.replace(fit, min_r2=float(min_r2))
+        if not fit.accepted:
+            warnings.warn(
+                f"{type(self).__name__} fit over tau = {fit.xrange[0]:.3g}..{fit.xrange[1]:.3g}: R^2 = {fit.r2:.3f} "
+                f"< {min_r2:g}, not a power law by the SI's acceptance (exponent {fit.exponent:.3f} not reliable)",
+                stacklevel=2,
+            )
+        return fit
 
     def plot(self, ax=None, fit: bool = True, **kwargs):
         from .plotting import plot_msd
@@ -174,6 +202,7 @@ class StrainMSD(_EnsembleMSD):
     """
 
     default_decades = 1.0
+    si_offset_decades = 0.0
 
     def _series(self, w, columns):
         pos = w.positions[:, columns]
@@ -188,6 +217,7 @@ class StressMSD(_EnsembleMSD):
     """
 
     default_decades = 0.5
+    si_offset_decades = 0.5
 
     def _series(self, w, columns):
         shear = w.shear_stresses(columns)
@@ -217,6 +247,11 @@ class BubbleMSD:
     def msd_times_radius(self, tau: float) -> tuple[np.ndarray, np.ndarray]:
         r = self.strain.results
         k = int(np.argmin(np.abs(r.lagtimes - tau)))
+        if abs(r.lagtimes[k] - tau) > 1e-6 * max(tau, 1e-300):
+            raise ValueError(
+                f"no lag tau = {tau:g} in the cut MSD (lags {r.lagtimes[0]:g}..{r.lagtimes[-1]:g}, "
+                f"tau_max = {r.tau_max:g}): use a lag inside that range or a longer run"
+            )
         a = np.concatenate(r.mean_radius)
         msd = np.concatenate([bp[k] for bp in r.msds_by_particle])
         return a, msd * a

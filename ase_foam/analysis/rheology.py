@@ -43,6 +43,12 @@ class PowerLawFit:
     r2: float
     xrange: tuple[float, float]
     n_points: int
+    min_r2: float = 0.99
+
+    @property
+    def accepted(self) -> bool:
+        """The SI's acceptance of a straight-line fit: R^2 >= 0.99 (``min_r2``)."""
+        return self.r2 >= self.min_r2
 
     def __call__(self, x):
         return self.prefactor * np.asarray(x, dtype=float) ** self.exponent
