@@ -71,7 +71,7 @@ def foam_state(atoms: Atoms) -> FoamState:
         pos = pos.copy()
         pos[:, 2] = 0.0  # a 2D foam has no z: distances are in-plane
     flat = dim == 3 and len(pos) > 1 and float(np.ptp(pos[:, 2])) == 0.0
-    check_minimum_image(radii, box, flat_hint=flat)
+    check_minimum_image(radii, box, flat_hint=flat, positions=pos)
     return FoamState(pos, radii, box)
 
 

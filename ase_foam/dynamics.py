@@ -43,7 +43,7 @@ from ase.md.md import MolecularDynamics
 from . import integrators as I  # noqa: N812
 from . import kernels
 from .calculator import BubbleCalculator, foam_state, raise_if_coincident
-from .geometry import RADII, FoamInputError, box_of
+from .geometry import RADII, STOP_REASON, STOP_RULES, FoamInputError, box_of
 from .io import FoamTrajectoryError, FoamTrajectoryWriter, count_frames, read
 from .neighbors import VerletList
 from .protocols import random_positions
@@ -126,6 +126,13 @@ class RipeningDynamics(MolecularDynamics):
     skin : float
         Verlet buffer of the dynamics' own neighbour list, in mean radii
         (default 0.1; speed only).
+    stop_rule : {"contacts", "radii"}
+        When growing bubbles end the run: "contacts" (default, the paper's
+        rule) when some pair overlaps through two periodic images at once,
+        stop reason "multiple_contacts" (until then every contact is the
+        minimum image and the forces are exact); "radii" as soon as the two
+        largest radii sum to half the box height (stop reason "spanning"),
+        the earlier, stricter rule.
     append_trajectory : bool
         Append to an existing trajectory instead of overwriting it.
     """
@@ -151,7 +158,11 @@ class RipeningDynamics(MolecularDynamics):
         append_trajectory: bool = False,
         seed: int | None = None,
         skin: float = 0.1,
+        stop_rule: str = "contacts",
     ):
+        if stop_rule not in STOP_RULES:
+            raise ValueError(f"stop_rule={stop_rule!r}: choose one of {STOP_RULES}")
+        self.stop_rule = stop_rule
         self.auto_choice = None
         if integrator == "auto":
             from .autoselect import choose_integrator
@@ -313,6 +324,7 @@ class RipeningDynamics(MolecularDynamics):
         prm[I.P_CGTOL] = 1e-6  # relative residual: far below the O(dt^2) local error, 1.6x fewer iterations than 1e-10
         prm[I.P_CGMAX] = 500
         prm[I.P_HALFH] = self.box.min_height / 2.0
+        prm[I.P_STOPRULE] = 1.0 if self.stop_rule == "contacts" else 0.0
         prm[I.P_DTMIN] = 1e-12 * max(self.xi, 1e-3)
         prm[I.P_DTMAX] = np.inf
         self.prm = prm
@@ -354,6 +366,7 @@ class RipeningDynamics(MolecularDynamics):
             "max_disp": self.max_disp,
             "min_bubbles": self.min_bubbles,
             "skin": self.nl.skin,
+            "stop_rule": self.stop_rule,
         }
 
     # ------------------------------------------------------- stability
@@ -386,7 +399,7 @@ class RipeningDynamics(MolecularDynamics):
     # ------------------------------------------------------------ running
     @property
     def terminated(self) -> bool:
-        return self.stop_reason in ("spanning", "too_few")
+        return self.stop_reason in ("spanning", "multiple_contacts", "too_few")
 
     def irun(self, steps: int = 50):
         """Generator over steps, one yield per step (ASE semantics; ``run`` is the fast way)."""
@@ -536,7 +549,7 @@ class RipeningDynamics(MolecularDynamics):
         reason = I.STOP_REASONS[stop]
         t = self.get_time()
         if stop == I.SPANNING:
-            self.stop_reason = "spanning"
+            self.stop_reason = STOP_REASON[self.stop_rule]
             return
         if stop == I.COINCIDENT:
             raise_if_coincident(self.status, self.pos)
@@ -783,6 +796,7 @@ class RipeningDynamics(MolecularDynamics):
                 "min_bubbles",
             )
         }
+        kwargs["stop_rule"] = params.get("stop_rule", "radii")  # frames from before the option used radii
         kwargs["properties"] = tuple(params["properties"])
         kwargs["skin"] = params.get("skin", 0.1)
         kwargs.update(stability="ignore", trajectory=path, append_trajectory=True)

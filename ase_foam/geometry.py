@@ -225,12 +225,25 @@ def check_positions(pos: np.ndarray, dim: int, radii: np.ndarray | None = None) 
             )
 
 
-def check_minimum_image(radii: np.ndarray, box: Box, flat_hint: bool = False) -> None:
-    """Refuse foams where some pair has a_i + a_j >= min(box height)/2.
+# How a run ends as bubbles grow (SPEC 3): "contacts", the paper's rule, when a pair
+# overlaps through two periodic images at once; "radii", the strict earlier rule,
+# as soon as the two largest radii reach half the box height.
+STOP_RULES = ("contacts", "radii")
+STOP_REASON = {"contacts": "multiple_contacts", "radii": "spanning"}
 
-    Beyond that a pair of bubbles can overlap through two periodic images, which
-    the minimum-image convention cannot represent (the paper ends its runs
-    there).
+
+def check_minimum_image(
+    radii: np.ndarray, box: Box, flat_hint: bool = False, positions: np.ndarray | None = None
+) -> None:
+    """Refuse foams that the minimum-image convention cannot represent.
+
+    A pair can overlap through two periodic images only if a_i + a_j >= half
+    the smallest box height. Without ``positions`` such radii are refused
+    outright (the strict, position-free rule). With ``positions`` the actual
+    contacts are counted: a foam is refused only when some pair overlaps
+    through two images at once (or a bubble overlaps itself), which is where
+    the paper ends its runs; until then every contact is the minimum image and
+    the kernels are exact.
     """
     if len(radii) < 2:
         if len(radii) == 1 and 2 * radii[0] >= box.min_height / 2:
@@ -247,13 +260,24 @@ def check_minimum_image(radii: np.ndarray, box: Box, flat_hint: bool = False) ->
             f"the box is only {box.min_height:.4g} high but bubbles have a_i + a_j up to {pair:.4g}, and every "
             "bubble has the same z: is this a 2D foam? Use pbc=(True, True, False) for a foam in the xy plane"
         )
-    if pair >= limit:
-        n = len(radii)
-        need = int(np.ceil(n * (pair / limit) ** box.dim * 1.05))
-        i, j = np.argsort(radii)[-2:]
+    if pair < limit:
+        return
+    n = len(radii)
+    need = int(np.ceil(n * (pair / limit) ** box.dim * 1.05))
+    advice = f"Use a larger box: about N >= {need} bubbles at this size distribution"
+    if positions is not None:
+        from .neighbors import max_image_contacts
+
+        pos = np.ascontiguousarray(positions, dtype=np.float64)
+        if max_image_contacts(pos, radii, box.H, box.Hinv, box.ortho, box.dim, limit, float(top2.max())) < 2:
+            return
         raise MinimumImageError(
-            f"bubbles {j} and {i} have a_i + a_j = {pair:.4g} >= half the box height "
-            f"({limit:.4g}); they can touch through two periodic images, which the "
-            f"minimum-image convention cannot handle. Use a larger box: about N >= {need} "
-            "bubbles at this size distribution"
+            "two bubbles overlap through two periodic images at once (multiple contacts, where the paper "
+            f"ends its runs; a_i + a_j up to {pair:.4g} against half the box height {limit:.4g}). " + advice
         )
+    i, j = np.argsort(radii)[-2:]
+    raise MinimumImageError(
+        f"bubbles {j} and {i} have a_i + a_j = {pair:.4g} >= half the box height "
+        f"({limit:.4g}); they can touch through two periodic images, which the "
+        f"minimum-image convention cannot handle. {advice}"
+    )

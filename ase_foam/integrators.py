@@ -57,7 +57,7 @@ import numpy as np
 from numba import njit
 
 from . import kernels
-from .neighbors import max_pair_excursion, rebuild, refresh
+from .neighbors import max_image_contacts, max_pair_excursion, rebuild, refresh
 from .ripening import apply_rate_law, radii_from_volumes, remove_vanished
 
 EULER, HEUN, RK4, BS23, ROS1, ROS2 = 0, 1, 2, 3, 4, 5
@@ -84,7 +84,8 @@ STOP_REASONS = {
 
 # indices into the float parameter array ``prm``
 P_XI, P_ALPHA, P_BMF, P_EPS, P_RIPEN, P_RTOL, P_MAXDISP, P_OSC, P_CGTOL, P_CGMAX, P_HALFH, P_DTMIN, P_DTMAX = range(13)
-N_PRM = 13
+P_STOPRULE = 13  # 0: stop when a_1 + a_2 >= half the box height; 1: when a pair touches through two images
+N_PRM = 14
 # indices into the float state ``fs``
 F_T, F_DT, F_ENERGY, F_TSTOP, F_MEANA, F_KSTALL = range(6)
 N_FS = 6
@@ -324,6 +325,14 @@ def _block_jacobi(ci, cj, K, m, c, n, Dinv):
         Dinv[i, 2, 2] = (a00 * a11 - a01 * a10) * inv
 
 
+@njit(cache=True)
+def _ends_run(pos, radii, H, Hinv, ortho, dim, prm, top1):
+    """Called once a_1 + a_2 >= half the box height: does the stop rule end the run now?"""
+    if prm[P_STOPRULE] == 0.0:
+        return True
+    return max_image_contacts(pos, radii, H, Hinv, ortho, dim, prm[P_HALFH], top1) >= 2
+
+
 @njit(cache=True, inline="always")
 def _unstable(dot, dn2, dp2, k2, h, prm, fs, cnt):
     """The explicit methods' two failure signatures, updated with this step; True when one is confirmed.
@@ -532,7 +541,7 @@ def _euler_loop(
             n_removed = remove_vanished(vol, pos, rad_before, H, Hinv, ortho, removed, n_removed)
             stop = REMOVAL
             break
-        if ripen and top1 + top2 >= prm[P_HALFH]:
+        if ripen and top1 + top2 >= prm[P_HALFH] and _ends_run(pos, radii, H, Hinv, ortho, dim, prm, top1):
             stop = SPANNING
             break
     if cnt[C_HAVEK1] == 0 and stop != COINCIDENT and stop != DIVERGED and stop != REMOVAL:
@@ -878,7 +887,7 @@ def advance(
         if prm[P_RIPEN] > 0.0:
             mean_a, top1, top2 = radii_from_volumes(vol, radii, dim)
             fs[F_MEANA] = mean_a
-            if top1 + top2 >= prm[P_HALFH]:
+            if top1 + top2 >= prm[P_HALFH] and _ends_run(pos, radii, H, Hinv, ortho, dim, prm, top1):
                 stop = SPANNING
                 break
         radii_valid = True

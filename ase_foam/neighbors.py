@@ -52,6 +52,55 @@ def min_image(dx, dy, dz, H, Hinv, ortho):
     )
 
 
+@njit(cache=True)
+def max_image_contacts(pos, radii, H, Hinv, ortho, dim, half_height, top1):
+    """The most periodic images through which one pair of bubbles overlaps at once.
+
+    While it is at most 1 every contact is the minimum image (any overlapping
+    image is, and the nearest one overlaps first), so minimum-image kernels are
+    exact; the paper ends a run when it reaches 2 ("two bubbles ... form
+    multiple contacts with each other"). Only pairs with a_i + a_j >=
+    ``half_height`` (half the smallest box height) can reach 2, so the scan
+    touches just the few largest bubbles; ``top1`` is the largest radius. A
+    bubble overlapping its own image counts as 2 as well.
+    """
+    n = pos.shape[0]
+    best = 0
+    floor = half_height - top1
+    nz = 1 if dim == 3 else 0
+    for i in range(n):
+        ai = radii[i]
+        if ai < floor:
+            continue
+        for j in range(n):
+            aj = radii[j]
+            s = ai + aj
+            if s < half_height or (j < i and aj >= floor):
+                continue  # too small to touch twice, or a pair already counted
+            if j == i:
+                dx, dy, dz = 0.0, 0.0, 0.0
+            else:
+                dx, dy, dz = min_image(
+                    pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2], H, Hinv, ortho
+                )
+            count = 0
+            for a in range(-1, 2):
+                for b in range(-1, 2):
+                    for c in range(-nz, nz + 1):
+                        if j == i and a == 0 and b == 0 and c == 0:
+                            continue
+                        ex = dx + a * H[0, 0] + b * H[1, 0] + c * H[2, 0]
+                        ey = dy + a * H[0, 1] + b * H[1, 1] + c * H[2, 1]
+                        ez = dz + a * H[0, 2] + b * H[1, 2] + c * H[2, 2]
+                        if ex * ex + ey * ey + ez * ez < s * s:
+                            count += 1
+            if j == i and count > 0:
+                count = 2
+            if count > best:
+                best = count
+    return best
+
+
 @njit(cache=True, inline="always")
 def _wrap_index(c, n):
     # |c| < 2n here; avoids integer division, which is slow in the innermost loops

@@ -39,6 +39,7 @@ with a frame when ``trajectory`` is given, and every frame is a restart point
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 from pathlib import Path
 from typing import IO
 
@@ -49,9 +50,10 @@ from ase.md.md import MolecularDynamics
 
 from . import kernels
 from .calculator import BubbleCalculator, foam_state, raise_if_coincident
-from .geometry import RADII, box_of
+from .geometry import RADII, STOP_REASON, STOP_RULES, MinimumImageError, box_of
 from .io import FoamTrajectoryError, FoamTrajectoryWriter, count_frames, read
 from .minimize import MINIMIZERS, minimize, proximal_relax
+from .neighbors import max_image_contacts
 from .protocols import random_positions
 from .ripening import apply_rate_law, radii_from_volumes, remove_vanished, volumes_from_radii
 
@@ -103,6 +105,11 @@ class QuasistaticRipening(MolecularDynamics):
         Append to an existing trajectory (resume) instead of overwriting it.
     fire_steps : int
         Budget of minimiser steps per minimum.
+    stop_rule : {"contacts", "radii"}
+        "contacts" (default, the paper's rule): the run ends when a pair of
+        bubbles overlaps through two periodic images at once (stop reason
+        "multiple_contacts"); "radii": when a_1 + a_2 reaches half the box
+        height ("spanning"), the stricter earlier rule.
     """
 
     kind = "quasistatic-ripening"
@@ -124,8 +131,12 @@ class QuasistaticRipening(MolecularDynamics):
         min_bubbles: int | None = None,
         append_trajectory: bool = False,
         fire_steps: int = 10_000_000,
+        stop_rule: str = "contacts",
     ):
         _check_positive(dt=dt, fmax=fmax, switch_fmax=switch_fmax)
+        if stop_rule not in STOP_RULES:
+            raise ValueError(f"stop_rule={stop_rule!r}: choose one of {STOP_RULES}")
+        self.stop_rule = stop_rule
         if not (np.isfinite(alpha) and alpha >= 0):
             raise ValueError(f"alpha={alpha!r}: must be finite and >= 0")
         if not (np.isfinite(b_mf) and 0 <= b_mf < 1):
@@ -191,6 +202,7 @@ class QuasistaticRipening(MolecularDynamics):
             "properties": list(self.properties),
             "min_bubbles": self.min_bubbles,
             "epsilon": float(self.calc.parameters["epsilon"]),
+            "stop_rule": self.stop_rule,
         }
 
     @classmethod
@@ -211,6 +223,7 @@ class QuasistaticRipening(MolecularDynamics):
         kwargs = {k: v for k, v in params.items() if k not in ("type", "epsilon", "properties", "h")}
         if cls.kind == QuasistaticRipening.kind:
             kwargs.setdefault("minimizer", "fire")  # frames from before the option were FIRE's
+        kwargs.setdefault("stop_rule", "radii")  # and used the strict rule
         if "properties" in params:
             kwargs["properties"] = tuple(params["properties"])
         kwargs.update(trajectory=path, append_trajectory=True)
@@ -296,9 +309,23 @@ class QuasistaticRipening(MolecularDynamics):
         if len(atoms) < self.min_bubbles:
             self.stop_reason = "too_few"
             return False
-        if top1 + top2 >= self.box.min_height / 2:
-            self.stop_reason = "spanning"
+        return not self._ends_run(top1, top2)
+
+    def _ends_run(self, top1: float | None = None, top2: float | None = None) -> bool:
+        """Apply the stop rule (see ``stop_rule``) to the current state; True if the run ends here."""
+        box = self.box
+        if top1 is None:
+            a = self.atoms.arrays[RADII]
+            top1, top2 = np.partition(a, len(a) - 2)[-2:][::-1] if len(a) > 1 else (a.max(), 0.0)
+        half = box.min_height / 2
+        if top1 + top2 < half:
             return False
+        if self.stop_rule == "contacts":
+            pos = np.ascontiguousarray(self.atoms.positions)
+            a = self.atoms.arrays[RADII]
+            if max_image_contacts(pos, a, box.H, box.Hinv, box.ortho, self.dim, half, float(top1)) < 2:
+                return False
+        self.stop_reason = STOP_REASON[self.stop_rule]
         return True
 
     def _restart_point(self) -> None:
@@ -318,7 +345,20 @@ class QuasistaticRipening(MolecularDynamics):
         self._restart_point()
         _, dv = self._forces_and_rates()
         if self._ripen(self.dt, dv):
-            self._relax()
+            with self._second_contact_ends_run():
+                self._relax()
+            if not self.terminated:
+                self._ends_run()
+
+    @contextmanager
+    def _second_contact_ends_run(self):
+        """A relaxation that brings two large bubbles into a second contact ends the run (paper's rule)."""
+        try:
+            yield
+        except MinimumImageError:
+            if self.stop_rule != "contacts":
+                raise
+            self.stop_reason = STOP_REASON["contacts"]
 
     def irun(self, steps: int = 50):
         self.max_steps = self.nsteps + steps
@@ -428,7 +468,7 @@ class ImplicitRipening(QuasistaticRipening):
     h_min, h_max : float or None
         Bounds of the sub-step (defaults: the paper's step xi / 10, and 0.05,
         half the QR step that converges its exponents).
-    alpha, b_mf, trajectory, logfile, properties, min_bubbles, append_trajectory
+    alpha, b_mf, trajectory, logfile, properties, min_bubbles, append_trajectory, stop_rule
         As for :class:`QuasistaticRipening`.
     solve_steps : int
         Budget of CG iterations per sub-step.
@@ -458,6 +498,7 @@ class ImplicitRipening(QuasistaticRipening):
         append_trajectory: bool = False,
         solve_steps: int = 1_000_000,
         solve_rtol: float = 1.0,
+        stop_rule: str = "contacts",
     ):
         _check_positive(xi=xi, frame_dt=frame_dt, atol=atol, solve_rtol=solve_rtol)
         self.solve_rtol = float(solve_rtol)
@@ -487,6 +528,7 @@ class ImplicitRipening(QuasistaticRipening):
             properties=properties,
             min_bubbles=min_bubbles,
             append_trajectory=append_trajectory,
+            stop_rule=stop_rule,
         )
 
     @property
@@ -533,7 +575,10 @@ class ImplicitRipening(QuasistaticRipening):
             r0, guess = r0[keep], guess[keep]
             forces0 = forces0[keep]
         atoms.positions = guess
-        reason, its = self._solve(h, r0)
+        with self._second_contact_ends_run():
+            reason, its = self._solve(h, r0)
+        if self.terminated:
+            return None
         self.last_work = (self.last_work[0] + 1, self.last_work[1] + its)
         self.n_cg_iterations += its
         if reason != "converged":
@@ -572,6 +617,8 @@ class ImplicitRipening(QuasistaticRipening):
                 self.n_rejected += 1
                 continue
             self.n_substeps += 1
+            if self._ends_run():
+                return
             self._prev_step = None if self._removed_in_step else self.atoms.positions - self._last_r0
             self._prev_h = h
             grow = 2.0 if not err else min(2.0, max(0.2, 0.9 * np.sqrt(self.atol / err)))
