@@ -5,6 +5,7 @@ Usage::
     python benchmarks/regime_speed.py timing    # side-by-side cost (~15 min on one core)
     python benchmarks/regime_speed.py runs      # the ensembles (resumable; hours of CPU at full size)
     python benchmarks/regime_speed.py stats     # statistics of whatever runs exist
+    python benchmarks/regime_speed.py dtconv    # QR observables and exponents against its step dt
     python benchmarks/regime_speed.py all       # all three
     options: --n 1000 --seeds 1 2 3 4 --t-qr 100 --t-xi 200 --runs benchmarks/_runs --quick
 
@@ -214,7 +215,7 @@ def _mean_sem(values) -> tuple[float, float]:
     return float(v.mean()), float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
 
 
-def observables(paths: list[Path], t_min: float, t_max: float) -> dict:
+def observables(paths: list[Path], t_min: float, t_max: float, lags=LAGS) -> dict:
     """Per-run observables over t in [t_min, t_max] (lists over runs)."""
     from ase_foam.analysis import Coordination, EnergyDrops, FoamTrajectory, StrainMSD, StressMSD
 
@@ -228,7 +229,7 @@ def observables(paths: list[Path], t_min: float, t_max: float) -> dict:
     obs["rattler_fraction"] = [float(np.mean(f)) for f in coord.rattler_fraction]
     for name, cls in (("strain", StrainMSD), ("stress", StressMSD)):
         res = cls(runs, t_min=None).run().results
-        for lag in LAGS:
+        for lag in lags:
             k = int(np.argmin(np.abs(res.lagtimes - lag)))
             if abs(res.lagtimes[k] - lag) < 1e-6:
                 obs[f"{name}_msd({lag:g})"] = [float(m[k]) for m in res.msd_runs]
@@ -299,6 +300,44 @@ def stats(n: int, seeds: list[int], t_qr: float, t_xi: float) -> dict:
     return out
 
 
+def dt_convergence(n: int, seeds: list[int], t_max: float, dts=(0.4, 0.2, 0.1, 0.05)) -> dict:
+    """QR observables and MSD exponents against the ripening step dt (new minimiser), over the same window."""
+    from ase_foam.analysis import FoamTrajectory, StrainMSD, StressMSD
+
+    rows = {}
+    for dt in dts:
+        name = "qr-fire+cg" if dt == 0.1 else f"qr-fire+cg@{dt:g}"
+        paths = [q for q in (RUNS / f"{name}_n{n}_s{s}.traj" for s in seeds) if q.exists()]
+        if not paths:
+            continue
+        runs = [FoamTrajectory.load(p) for p in paths]
+        t_hi = min(t_max, min(r.times[-1] for r in runs))
+        t_lo = round(0.1 * t_hi, 6)
+        windows = [r.window(t_lo, t_hi) for r in runs]
+        obs = observables(paths, t_lo, t_hi, lags=(2.0, 10.0))
+        strain = StrainMSD(windows, t_min=None).run()
+        stress = StressMSD(windows, t_min=None).run()
+        row = {k: _mean_sem(v) for k, v in obs.items() if not k.startswith("_")}
+        for label, m in (("a (strain exponent)", strain), ("b (stress exponent)", stress)):
+            per_run = []
+            for k in range(len(windows)):
+                one = type(m)([windows[k]], t_min=None).run()
+                per_run.append(one.fit().exponent)
+            f = m.fit()
+            row[label] = (f.exponent, float(np.std(per_run, ddof=1) / np.sqrt(len(per_run))) if len(per_run) > 1 else 0)
+            row[label + " fit range"] = f.xrange
+            row[label + " R^2"] = f.r2
+        row["seeds"] = len(paths)
+        row["window"] = [t_lo, t_hi]
+        rows[f"{dt:g}"] = row
+        print(
+            f"dt = {dt:g}: a = {row['a (strain exponent)'][0]:.3f}, b = {row['b (stress exponent)'][0]:.3f}, "
+            f"U/N = {row['U/N'][0]:.4g}, <z> = {row['<z>'][0]:.3f}",
+            flush=True,
+        )
+    return rows
+
+
 def merge(part: str, payload) -> None:
     data = json.loads(OUT.read_text()) if OUT.exists() else {}
     data[part] = payload
@@ -310,7 +349,7 @@ def merge(part: str, payload) -> None:
 def main(argv=None) -> None:
     global RUNS
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("part", choices=("timing", "runs", "stats", "all"))
+    ap.add_argument("part", choices=("timing", "runs", "stats", "dtconv", "all"))
     ap.add_argument("--n", type=int, default=1000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4])
     ap.add_argument("--t-qr", type=float, default=100.0)
@@ -334,6 +373,8 @@ def main(argv=None) -> None:
                 print(f"{p} seed {s}: t = {book.get('t', 0):g}, {book['wall_s']:.0f} s", flush=True)
     if a.part in ("stats", "all"):
         merge("stats", {"n": a.n, **stats(a.n, a.seeds, a.t_qr, a.t_xi)})
+    if a.part in ("dtconv", "all"):
+        merge("dt_convergence", {"n": a.n, **dt_convergence(a.n, a.seeds, a.t_qr)})
     print(f"wrote {OUT}")
 
 

@@ -194,12 +194,22 @@ def _observables(run, t_window: float) -> dict:
 
 
 def speed_accuracy(
-    n: int, seeds: list[int], t_end: float, t_window: float, frame_dt: float, quick: bool, pool
+    n: int,
+    seeds: list[int],
+    t_end: float,
+    t_window: float,
+    frame_dt: float,
+    quick: bool,
+    pool,
+    xis=XIS,
+    methods: tuple[str, ...] | None = None,
 ) -> list[dict]:
     states = starting_states(n, seeds)
     records = []
-    for xi in XIS:
+    for xi in xis:
         grid = method_grid(xi, quick)
+        if methods is not None:  # the paper's Euler (grid[0]) is always kept: it is the long-run reference
+            grid = [grid[0]] + [g for g in grid[1:] if g["method"] in methods]
         p = paper_dt(xi)
         short_t = min(HORIZONS[-1], t_end)
         tasks = [
@@ -476,6 +486,8 @@ def main() -> None:
     parser.add_argument("--medium", action="store_true", help="N = 250, 2 seeds, t = 25 (~25 minutes); the charted run")
     parser.add_argument("--processes", type=int, default=2)
     parser.add_argument("--chart-only", action="store_true", help="redraw the charts from the saved results")
+    parser.add_argument("--xis", type=float, nargs="+", default=None, help="only these xi (merged into the results)")
+    parser.add_argument("--methods", nargs="+", default=None, help="only these methods (merged into the results)")
     args = parser.parse_args()
     if args.chart_only:
         charts(
@@ -492,15 +504,35 @@ def main() -> None:
     else:
         n, seeds, t_end, t_window, frame_dt = 1000, [0, 1, 2, 3], 200.0, 50.0, 0.5
     t0 = time.time()
+    mode = "--quick" if args.quick else "--medium" if args.medium else ""
+    command = f"python benchmarks/speed_accuracy.py {mode}".strip()
+    suffix = "_quick" if args.quick else ""  # the quick check never overwrites the charted results
+    if args.xis or args.methods:  # a partial rerun: replace those records, keep the rest and the stability map
+        xis = tuple(args.xis or XIS)
+        with Pool(args.processes) as pool:
+            new = speed_accuracy(n, seeds, t_end, t_window, frame_dt, args.quick, pool, xis, args.methods)
+        path = RESULTS / f"speed_accuracy{suffix}.json"
+        old = json.loads(path.read_text()) if path.exists() else []
+        done = {(r["xi"], r["method"], r["dt"], r["rtol"], r.get("reference", False)) for r in new}
+        records = [r for r in old if (r["xi"], r["method"], r["dt"], r["rtol"], r.get("reference", False)) not in done]
+        records += new
+        write_json(f"speed_accuracy{suffix}.json", records)
+        if not args.quick:
+            smap = json.loads((RESULTS / "stability_map.json").read_text())["map"]
+            table = rules(records)
+            data = Path(__file__).parent.parent / "ase_foam" / "data"
+            (data / "integrator_rules.json").write_text(
+                json.dumps({"command": command, "n": n, "rules": table}, indent=1)
+            )
+            charts(records, smap)
+        print(f"done in {time.time() - t0:.0f} s")
+        return
     with Pool(args.processes) as pool:
         starting_states(n, seeds)
         smap = stability_map(n, seeds[0], pool)
         print("stability map done", flush=True)
         records = speed_accuracy(n, seeds, t_end, t_window, frame_dt, args.quick, pool)
         cost = stresses_cost(n, pool)
-    mode = "--quick" if args.quick else "--medium" if args.medium else ""
-    command = f"python benchmarks/speed_accuracy.py {mode}".strip()
-    suffix = "_quick" if args.quick else ""  # the quick check never overwrites the charted results
     write_json(f"speed_accuracy{suffix}.json", records)
     write_json(
         f"stability_map{suffix}.json",

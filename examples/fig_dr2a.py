@@ -27,6 +27,11 @@ def main():
         bm = BubbleMSD(strain)
         for ax, tau in zip(axes, (1.0, 10.0), strict=True):
             if tau > strain.results.tau_max:  # this run is too short for the lag: say so, do not fake it
+                if tau == 1.0:
+                    rows[f"d log(MSD a)/d log a at tau=1, xi={xi:g}"] = (
+                        f"n/a (tau_max = {strain.results.tau_max:g} < 1)",
+                        "~0 (weak increase for low De)",
+                    )
                 ax.text(
                     0.5,
                     0.5,

@@ -275,9 +275,11 @@ def test_box_too_small_for_minimum_image_says_what_n_would_do():
     with pytest.raises(MinimumImageError, match=r"N >= \d+"):
         random_foam(20, phi=0.75, dim=3, seed=0)
     atoms = _foam()
-    atoms.arrays["radii"][[3, 7]] = atoms.cell.lengths()[0] / 4
+    L = atoms.cell.lengths()[0]
+    atoms.arrays["radii"][[3, 7]] = L / 3  # a_3 + a_7 = 2L/3, half a box apart: two images touch at once
+    atoms.positions[7] = atoms.positions[3] + [L / 2, 0.0, 0.0]
     atoms.calc = BubbleCalculator()
-    with pytest.raises(MinimumImageError, match="bubbles 3 and 7|bubbles 7 and 3"):
+    with pytest.raises(MinimumImageError, match="two periodic images"):
         atoms.get_potential_energy()
 
 

@@ -160,8 +160,16 @@ class _EnsembleMSD:
         if window not in ("si", "last"):
             raise ValueError(f"window={window!r}: choose 'si' or 'last'")
         tau_max = float(lag.max())
+        lo, hi = tau_max / 10, tau_max / 10**self.si_offset_decades
+        if window == "si" and np.count_nonzero((lag >= lo * (1 - 1e-12)) & (lag <= hi * (1 + 1e-12))) < 2:
+            warnings.warn(
+                f"the SI fit window [{lo:.3g}, {hi:.3g}] holds fewer than two lags (tau_max = {tau_max:.3g}, "
+                f"a short run): fitting the last {self.default_decades:g} decade(s) instead",
+                stacklevel=2,
+            )
+            window = "last"
         if window == "si":
-            fit = fit_power_law(lag, msd, xmin=tau_max / 10, xmax=tau_max / 10**self.si_offset_decades)
+            fit = fit_power_law(lag, msd, xmin=lo, xmax=hi)
         else:
             fit = fit_power_law(lag, msd, decades=decades or self.default_decades)
         fit = dataclasses.replace(fit, min_r2=float(min_r2))
