@@ -258,7 +258,11 @@ def compare(old: dict, new: dict) -> dict:
             "agree": bool(abs(mn - mo) <= 2 * se) if se > 0 else bool(mn == mo),
         }
     ks = ks_2samp(old["_drops"], new["_drops"])
-    table["drop_distribution_ks"] = {"statistic": float(ks.statistic), "p": float(ks.pvalue), "agree": ks.pvalue > 0.01}
+    table["drop_distribution_ks"] = {
+        "statistic": float(ks.statistic),
+        "p": float(ks.pvalue),
+        "agree": bool(ks.pvalue > 0.01),
+    }
     return table
 
 

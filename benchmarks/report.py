@@ -319,6 +319,82 @@ def misc_section(lines):
         ]
 
 
+def regime_section(lines):
+    d = load("regime_speed.json")
+    if not d:
+        return
+    lines += [
+        "## Quasistatic and small-xi ripening",
+        "",
+        "Commands: `python benchmarks/regime_speed.py timing`, `... runs`, `... stats`, `... dtconv` "
+        "(N = 1000, 3D, phi = 0.75, the same Weibull radii for every seed, FIRE-relaxed starts). Old = the "
+        "paper's protocol: QR with FIRE 2.0 to 1e-10 after every ripening step (dt = 0.1); explicit Euler at "
+        "dt = xi/10. New = QR with FIRE to 1e-5 then CG (`minimizer='fire+cg'`); `ImplicitRipening` "
+        "(adaptive backward Euler by minimisation, atol = 1e-3).",
+        "",
+    ]
+    t = d.get("timing")
+    if t:
+        lines += [
+            f"### Cost, side by side (N = {t.get('n')}, one state, alternating one time unit of each)",
+            "",
+            "| regime | old | new | old: simulated time per hour | new: simulated time per hour | speed-up | "
+            "short-horizon error, old / new (mean radii, t = 1) |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for name, rec in t.items():
+            if not isinstance(rec, dict) or "speedup" not in rec:
+                continue
+            old, new = [k for k in rec if isinstance(rec[k], dict) and "time_per_hour" in rec[k]]
+            sh = rec.get("short_horizon")
+            err = f"{fmt(sh[old][-1])} / {fmt(sh[new][-1])} (chaos floor {fmt(sh['floor'][-1])})" if sh else "-"
+            lines.append(
+                f"| {name} | {old} | {new} | {rec[old]['time_per_hour']:.3g} | {rec[new]['time_per_hour']:.3g} | "
+                f"**{rec['speedup']:.1f}x** | {err} |"
+            )
+        lines.append("")
+    st = d.get("stats")
+    if st:
+        for name, rec in st.items():
+            if not isinstance(rec, dict) or "table" not in rec:
+                continue
+            seeds = ", ".join(f"{k}: {v}" for k, v in rec["seeds"].items())
+            lines += [
+                f"### Statistics, {name} (seeds {seeds}; window t = {rec['window'][0]:g}-{rec['window'][1]:g}; "
+                f"ensemble cost ratio {rec['speedup']:.1f}x)",
+                "",
+                "| observable | old (mean +- s.e. over seeds) | new | |z| | within 2 s.e. |",
+                "|---|---|---|---|---|",
+            ]
+            for key, v in rec["table"].items():
+                if "old" in v:
+                    lines.append(
+                        f"| {key} | {v['old']:.4g} +- {v['old_sem']:.2g} | {v['new']:.4g} +- {v['new_sem']:.2g} | "
+                        f"{fmt(v['z'], 2)} | {fmt(v['agree'])} |"
+                    )
+                else:
+                    lines.append(
+                        f"| energy drops: KS two-sample | statistic {v['statistic']:.3f} | p = {v['p']:.3g} | | "
+                        f"{fmt(v['agree'])} |"
+                    )
+            lines.append("")
+    dc = d.get("dt_convergence")
+    if dc:
+        rows = {k: v for k, v in dc.items() if isinstance(v, dict)}
+        keys = [k for k in next(iter(rows.values())) if k not in ("seeds", "window") and "range" not in k]
+        keys = [k for k in keys if "R^2" not in k]
+        lines += [
+            "### QR: observables against the ripening step dt (new minimiser)",
+            "",
+            "| dt | seeds | " + " | ".join(keys) + " |",
+            "|---|---|" + "---|" * len(keys),
+        ]
+        for dt, row in sorted(rows.items(), key=lambda kv: -float(kv[0])):
+            cells = [f"{row[k][0]:.4g} +- {row[k][1]:.1g}" for k in keys]
+            lines.append(f"| {dt} | {row['seeds']} | " + " | ".join(cells) + " |")
+        lines.append("")
+
+
 def auto_section() -> None:
     """Write the auto-integrator rule table into docs/integrators.md (between the markers)."""
     import sys
@@ -364,6 +440,7 @@ def main():
     calculator_section(lines)
     dynamics_section(lines)
     speed_accuracy_section(lines)
+    regime_section(lines)
     fire_section(lines)
     misc_section(lines)
     extra = HERE / "findings.md"
