@@ -43,7 +43,7 @@ from ase.md.md import MolecularDynamics
 from . import integrators as I  # noqa: N812
 from . import kernels
 from .calculator import BubbleCalculator, foam_state, raise_if_coincident
-from .geometry import RADII, STOP_REASON, STOP_RULES, FoamInputError, box_of
+from .geometry import RADII, STOP_REASON, STOP_RULES, FoamInputError, box_of, refuse_constraints
 from .io import FoamTrajectoryError, FoamTrajectoryWriter, count_frames, read
 from .neighbors import VerletList
 from .protocols import random_positions
@@ -173,6 +173,7 @@ class RipeningDynamics(MolecularDynamics):
             rtol = self.auto_choice.rtol or rtol
             _log.info("integrator='auto' chose %s (dt=%s): %s", integrator, dt, self.auto_choice.reason)
         self._validate(xi, alpha, b_mf, dt, integrator, rtol, stability, max_disp, frame_dt, loginterval, properties)
+        refuse_constraints(atoms, "RipeningDynamics")
         self.xi = float(xi)
         self.alpha = float(alpha)
         self.b_mf = float(b_mf)

@@ -225,6 +225,16 @@ def check_positions(pos: np.ndarray, dim: int, radii: np.ndarray | None = None) 
             )
 
 
+def refuse_constraints(atoms, who: str) -> None:
+    """A clear error instead of silently ignoring ASE constraints in a loop that cannot apply them."""
+    if atoms.constraints:
+        names = ", ".join(type(c).__name__ for c in atoms.constraints)
+        raise FoamInputError(
+            f"{who} cannot apply ASE constraints ({names}): it would move constrained bubbles. Remove them with "
+            "atoms.set_constraint(), or relax constrained foams with ase_foam.optimize.FIRE, which honours them"
+        )
+
+
 # How a run ends as bubbles grow (SPEC 3): "contacts", the paper's rule, when a pair
 # overlaps through two periodic images at once; "radii", the strict earlier rule,
 # as soon as the two largest radii reach half the box height.

@@ -364,6 +364,11 @@ class CG(Optimizer):
             )
         if not (np.isfinite(maxstep) and maxstep > 0):
             raise ValueError(f"maxstep={maxstep!r} must be finite and > 0")
+        if atoms.constraints:
+            raise ValueError(
+                "ase_foam.minimize.CG does not apply ASE constraints (atoms.constraints is set); "
+                "ase_foam.optimize.FIRE does, through its generic path"
+            )
         self.maxstep = float(maxstep)
         self.precondition = bool(precondition)
         self.energy_floor = float(energy_floor)
@@ -536,7 +541,8 @@ def minimize(
     minimizer : {"fire+cg", "fire"}
         ``"fire"``: FIRE all the way (the paper's protocol). ``"fire+cg"``:
         the same FIRE until max |F_i| < ``switch_fmax``, then :class:`CG`;
-        if CG stalls, FIRE takes over again from where CG stopped.
+        if CG stalls, FIRE takes over again from where CG stopped. With ASE
+        constraints on ``atoms`` it is FIRE all the way (FIRE honours them).
     switch_fmax : float
         Force (units eps / length) below which CG takes over (default 1e-5:
         FIRE gets there in a few hundred steps; below it FIRE crawls).
@@ -552,7 +558,7 @@ def minimize(
     if not (np.isfinite(switch_fmax) and switch_fmax > 0):
         raise ValueError(f"switch_fmax={switch_fmax!r} must be finite and > 0")
     fire = FIRE(atoms, variant=variant, **fire_kwargs)
-    if minimizer == "fire" or switch_fmax <= fmax:
+    if minimizer == "fire" or switch_fmax <= fmax or atoms.constraints:  # CG applies no constraints
         fire.run(fmax=fmax, steps=steps)
         return MinimizeResult(fire.stop_reason or "steps", int(fire.nsteps), 0)
     fire.run(fmax=switch_fmax, steps=steps)

@@ -398,6 +398,13 @@ class FIRE(Optimizer):
         ok = isinstance(self.atoms, Atoms) and isinstance(self.atoms.calc, BubbleCalculator)
         if self._fast_requested and not ok:
             raise ValueError("fast=True needs plain Atoms with a BubbleCalculator attached")
+        if ok and self.atoms.constraints:  # the generic path applies them through ASE (FixAtoms, FixCartesian, ...)
+            if self._fast_requested:
+                raise ValueError(
+                    "fast=True cannot apply ASE constraints (atoms.constraints is set); "
+                    "use fast=None or False, which honours them"
+                )
+            return False
         return ok
 
     @property
@@ -543,8 +550,8 @@ class FIRE(Optimizer):
 
     @staticmethod
     def _check_fmax(fmax: float) -> None:
-        if not (np.isfinite(fmax) and fmax > 0):
-            raise ValueError(f"fmax={fmax!r} must be finite and > 0")
+        if not (np.isfinite(fmax) and fmax >= 0):  # fmax = 0: run all the steps, as ASE's optimizers do
+            raise ValueError(f"fmax={fmax!r} must be finite and >= 0")
 
     def _next_event(self) -> int:
         """Steps until an observer or log line is due (>= 1)."""

@@ -50,7 +50,7 @@ from ase.md.md import MolecularDynamics
 
 from . import kernels
 from .calculator import BubbleCalculator, foam_state, raise_if_coincident
-from .geometry import RADII, STOP_REASON, STOP_RULES, MinimumImageError, box_of
+from .geometry import RADII, STOP_REASON, STOP_RULES, MinimumImageError, box_of, refuse_constraints
 from .io import FoamTrajectoryError, FoamTrajectoryWriter, count_frames, read
 from .minimize import MINIMIZERS, minimize, proximal_relax
 from .neighbors import max_image_contacts
@@ -145,6 +145,7 @@ class QuasistaticRipening(MolecularDynamics):
             raise ValueError(f"minimizer={minimizer!r}: choose one of {MINIMIZERS}")
         if variant not in ("fire2", "fire"):
             raise ValueError(f"variant={variant!r}: choose 'fire2' (FIRE 2.0) or 'fire' (Bitzek et al. 2006)")
+        refuse_constraints(atoms, type(self).__name__)
         if not isinstance(atoms.calc, BubbleCalculator):
             atoms.calc = BubbleCalculator()
         self.calc = atoms.calc

@@ -215,6 +215,28 @@ def _mean_sem(values) -> tuple[float, float]:
     return float(v.mean()), float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
 
 
+def _frames(path: Path, t_min: float, t_max: float, every: int = 1):
+    from ase_foam import io as fio
+
+    for k, atoms in enumerate(fio.iread(path)):
+        t = atoms.info.get("time", 0.0)
+        if t_min - 1e-9 <= t <= t_max + 1e-9 and k % every == 0:
+            yield atoms
+
+
+def resolved_coordination(atoms, force_floor: float = 1e-9) -> np.ndarray:
+    """Contacts per bubble counting only overlaps whose force exceeds ``force_floor``."""
+    from ase_foam import BubbleCalculator
+
+    atoms.calc = BubbleCalculator()
+    pairs, dist = atoms.calc.get_contacts(atoms)
+    a = atoms.arrays["radii"]
+    s = a[pairs[:, 0]] + a[pairs[:, 1]]
+    keep = (1.0 - dist / s) / s > force_floor
+    n = len(atoms)
+    return np.bincount(pairs[keep, 0], minlength=n) + np.bincount(pairs[keep, 1], minlength=n)
+
+
 def observables(paths: list[Path], t_min: float, t_max: float, lags=LAGS) -> dict:
     """Per-run observables over t in [t_min, t_max] (lists over runs)."""
     from ase_foam.analysis import Coordination, EnergyDrops, FoamTrajectory, StrainMSD, StressMSD
@@ -233,6 +255,17 @@ def observables(paths: list[Path], t_min: float, t_max: float, lags=LAGS) -> dic
             k = int(np.argmin(np.abs(res.lagtimes - lag)))
             if abs(res.lagtimes[k] - lag) < 1e-6:
                 obs[f"{name}_msd({lag:g})"] = [float(m[k]) for m in res.msd_runs]
+    # Contacts whose force is below the minimiser's resolution (10 fmax) are not resolved by a minimum
+    # at fmax = 1e-10: FIRE stops with many such marginal overlaps, CG with almost none (measured).
+    obs["<z> resolved"], obs["rattler_fraction resolved"] = [], []
+    for p in paths:
+        z_frames, ratt = [], []
+        for atoms in _frames(p, t_min, t_max, every=10):
+            z = resolved_coordination(atoms)
+            z_frames.append(z.mean())
+            ratt.append(np.mean(z < 4))
+        obs["<z> resolved"].append(float(np.mean(z_frames)))
+        obs["rattler_fraction resolved"].append(float(np.mean(ratt)))
     drops = [EnergyDrops([r], delta_t=1.0).run().results for r in runs]
     obs["drop_tail_fraction"] = [float(d.tail_fraction) for d in drops]
     obs["_drops"] = np.concatenate([d.drops for d in drops])

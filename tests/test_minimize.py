@@ -161,3 +161,32 @@ def test_qr_paper_protocol_is_available(minimum3d):
     assert qr.cg_steps_total == 0 and qr.todict()["variant"] == "fire"
     with pytest.raises(ValueError, match="minimizer"):
         QuasistaticRipening(fresh(minimum3d), minimizer="lbfgs")
+
+
+def test_constraints_are_honoured_or_refused_never_ignored(minimum3d):
+    from ase.constraints import FixAtoms
+
+    from ase_foam.dynamics import RipeningDynamics
+    from ase_foam.geometry import FoamInputError
+    from ase_foam.quasistatic import ImplicitRipening
+
+    a = ripened(minimum3d)
+    a.set_constraint(FixAtoms(indices=[0, 1, 2]))
+    fixed = a.positions[:3].copy()
+    res = minimize(a, fmax=1e-6)  # FIRE's generic path applies the constraint; CG is not used
+    assert res.converged and res.cg_steps == 0
+    assert np.array_equal(a.positions[:3], fixed)
+    with pytest.raises(ValueError, match="constraints"):
+        CG(a)
+    with pytest.raises(ValueError, match="constraints"):
+        FIRE(a, fast=True).run(fmax=1e-6, steps=10)
+    for cls, kw in ((RipeningDynamics, dict(xi=1e-2)), (ImplicitRipening, dict(xi=1e-3)), (QuasistaticRipening, {})):
+        with pytest.raises(FoamInputError, match="FixAtoms"):
+            cls(a, **kw)
+
+
+def test_fmax_zero_runs_all_steps_as_in_ase(minimum3d):
+    a = ripened(minimum3d)
+    opt = FIRE(a)
+    assert opt.run(fmax=0.0, steps=10) is False
+    assert opt.nsteps == 10
