@@ -192,16 +192,19 @@ def _ripen(params: dict, folder: Path) -> dict:
 
 
 def _qr(params: dict, folder: Path) -> dict:
-    from .dynamics import QuasistaticRipening
-    from .io import count_frames, read
+    from .io import count_frames
+    from .quasistatic import QuasistaticRipening
 
     traj = folder / "run.traj"
     if traj.exists() and count_frames(traj) > 0:
-        atoms = read(traj, -1)
-        qr = QuasistaticRipening(atoms, dt=float(params.get("dt", 0.1)), trajectory=traj, append_trajectory=True)
-        qr._started = True
+        qr = QuasistaticRipening.resume(traj)
     else:
-        qr = QuasistaticRipening(_foam(params), dt=float(params.get("dt", 0.1)), trajectory=traj)
+        qr = QuasistaticRipening(
+            _foam(params),
+            dt=float(params.get("dt", 0.1)),
+            minimizer=str(params.get("minimizer", "fire+cg")),
+            trajectory=traj,
+        )
     try:
         qr.run_until(float(params.get("t_end", 100.0)))
     finally:
