@@ -229,6 +229,23 @@ def cg_steps(
     return steps, stop, energy, offsets, partners, builds
 
 
+def _run_cg(
+    calc, st, pos, forces, direction, minv, prox_c, prox_ref, state, steps, fmax, energy_floor, maxstep, status
+):
+    """One call of the numba CG loop on the calculator's neighbour list (kept up to date)."""
+    nl = calc.nl
+    n, box = st.n, st.box
+    work = np.zeros((4, n, 3))
+    done, stop, energy, nl.offsets, nl.partners, builds = cg_steps(
+        pos, forces, direction, work[0], work[1], work[2], st.radii, box.H, box.Hinv, box.ortho, box.dim,
+        float(calc.parameters["epsilon"]), nl.skin, nl.cell_size_arg, nl.ref_positions, nl.ref_radii, nl._r_buffer,
+        nl.offsets, nl.partners, minv, work[3], prox_c, prox_ref, state, steps, fmax, energy_floor, maxstep, status,
+    )  # fmt: skip
+    nl.n_pairs = int(nl.offsets[-1])
+    nl.n_builds += builds
+    return done, stop, energy, builds
+
+
 def jacobi_preconditioner(calc: BubbleCalculator, st, shift: float = 0.0) -> np.ndarray:
     """Per-bubble inverse stiffness 1 / (sum_j V''_ij + shift), as (N, 3, 3) blocks, fixed for one CG run.
 
@@ -268,48 +285,17 @@ def proximal_relax(
     """
     calc: BubbleCalculator = atoms.calc
     st = calc.state(atoms)
-    nl = calc.nl
-    n, box = st.n, st.box
+    n = st.n
     pos = st.positions.copy()
     ref = np.ascontiguousarray(ref, dtype=np.float64)
     forces = atoms.get_forces().copy()
-    value = float(atoms.get_potential_energy()) + _add_proximal(pos, ref, c, forces, box.dim)
-    work = np.zeros((4, n, 3))
+    value = float(atoms.get_potential_energy()) + _add_proximal(pos, ref, c, forces, st.box.dim)
     state = np.array([value, 1.0])
     status = np.full(2, -1, dtype=np.int64)
-    done, stop, _, nl.offsets, nl.partners, builds = cg_steps(
-        pos,
-        forces,
-        np.zeros((n, 3)),
-        work[0],
-        work[1],
-        work[2],
-        st.radii,
-        box.H,
-        box.Hinv,
-        box.ortho,
-        box.dim,
-        float(calc.parameters["epsilon"]),
-        nl.skin,
-        nl.cell_size_arg,
-        nl.ref_positions,
-        nl.ref_radii,
-        nl._r_buffer,
-        nl.offsets,
-        nl.partners,
-        jacobi_preconditioner(calc, st, c),
-        work[3],
-        float(c),
-        ref,
-        state,
-        int(steps),
-        float(fmax),
-        -np.inf,
-        float(maxstep),
-        status,
-    )
-    nl.n_pairs = int(nl.offsets[-1])
-    nl.n_builds += builds
+    done, stop, _, _ = _run_cg(
+        calc, st, pos, forces, np.zeros((n, 3)), jacobi_preconditioner(calc, st, c), float(c), ref, state,
+        int(steps), float(fmax), -np.inf, float(maxstep), status,
+    )  # fmt: skip
     if stop == COINCIDENT:
         raise_if_coincident(status, pos)
     atoms.positions[:] = pos
@@ -430,9 +416,7 @@ class CG(Optimizer):
         self.stop_reason = None
         self.max_steps = self.nsteps + int(steps)
         st = calc.state(atoms)
-        nl = calc.nl
         n = st.n
-        box = st.box
         pos = st.positions.copy()
         forces = atoms.get_forces().copy()
         if self.direction is None or self.direction.shape != (n, 3):
@@ -440,49 +424,18 @@ class CG(Optimizer):
             restart = 1.0
         else:
             restart = 0.0
-        work = np.zeros((4, n, 3))
         minv = jacobi_preconditioner(calc, st) if self.precondition else np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
         state = np.array([atoms.get_potential_energy(), restart])
         status = np.full(2, -1, dtype=np.int64)
-        eps = float(calc.parameters["epsilon"])
         if self.nsteps == 0:
             self.log(forces)
             self.call_observers()
         while True:
             chunk = min(self._next_event(), max(self.max_steps - self.nsteps, 0))
-            done, stop, energy, nl.offsets, nl.partners, builds = cg_steps(
-                pos,
-                forces,
-                self.direction,
-                work[0],
-                work[1],
-                work[2],
-                st.radii,
-                box.H,
-                box.Hinv,
-                box.ortho,
-                box.dim,
-                eps,
-                nl.skin,
-                nl.cell_size_arg,
-                nl.ref_positions,
-                nl.ref_radii,
-                nl._r_buffer,
-                nl.offsets,
-                nl.partners,
-                minv,
-                work[3],
-                0.0,
-                pos,
-                state,
-                chunk,
-                fmax,
-                self.energy_floor,
-                self.maxstep,
-                status,
-            )
-            nl.n_pairs = int(nl.offsets[-1])
-            nl.n_builds += builds
+            done, stop, energy, builds = _run_cg(
+                calc, st, pos, forces, self.direction, minv, 0.0, pos, state,
+                chunk, fmax, self.energy_floor, self.maxstep, status,
+            )  # fmt: skip
             self.n_builds += builds
             atoms.positions[:] = pos
             calc.atoms = atoms.copy()
