@@ -378,6 +378,23 @@ def regime_section(lines):
                         f"{fmt(v['agree'])} |"
                     )
             lines.append("")
+    lines += [
+        "What limits each method (measured, benchmarks/findings.md):",
+        "",
+        "- **QR, FIRE to 1e-10** (the paper's): FIRE's linear tail on the softest modes, 10^4-10^5 steps per "
+        "minimum after the first ~200 that take it to 1e-5; occasionally 10^6 near marginal minima.",
+        "- **QR, FIRE then CG**: the ~600 CG iterations per minimum at N = 1000 (each two pair passes: forces and "
+        "the Hessian-vector product) and the ~200 FIRE steps through each rearrangement. A factorised Newton "
+        "preconditioner does not pay: contacts switch under every full step near a jammed minimum.",
+        "- **Explicit Euler at xi/10** (the paper's): stability, dt < 2 xi / lambda_max, so 10/xi steps per unit "
+        "time whatever the foam does.",
+        "- **ImplicitRipening**: CG iterations per sub-step, which grow as the proximal term xi/h weakens "
+        "against lambda_min ~ 1e-3, and sub-steps that shrink towards xi/10 through avalanches. It is first "
+        "order: its short-horizon error is far above the paper's Euler (which is converged to round-off at "
+        "xi/10) while the long-run statistics agree within the seed error bars; the gain is largest at the "
+        "smallest xi, where Euler's step is smallest.",
+        "",
+    ]
     dc = d.get("dt_convergence")
     if dc:
         rows = {k: v for k, v in dc.items() if isinstance(v, dict)}
