@@ -260,8 +260,23 @@ class BubbleCalculator(Calculator):
         )
         return np.stack([ci, cj], axis=1), dist
 
-    def get_coordination(self, atoms: Atoms | None = None) -> np.ndarray:
-        """Coordination numbers z_i (number of overlapping partners)."""
+    def get_coordination(self, atoms: Atoms | None = None, min_force: float = 0.0) -> np.ndarray:
+        """Coordination numbers z_i (number of overlapping partners).
+
+        ``min_force > 0`` counts only contacts whose force exceeds it: at a
+        minimum found to max |F_i| < fmax, contacts with smaller forces are not
+        resolved (FIRE leaves ~0.2 such marginal overlaps per bubble at
+        fmax = 1e-10, CG almost none), so ``min_force = 10 * fmax`` gives a
+        coordination that does not depend on the minimiser.
+        """
+        if min_force > 0.0:
+            atoms = self._atoms_or_last(atoms)
+            pairs, dist = self.get_contacts(atoms)
+            a = get_radii(atoms)
+            s = a[pairs[:, 0]] + a[pairs[:, 1]]
+            keep = float(self.parameters["epsilon"]) * (1.0 - dist / s) / s > min_force
+            n = len(a)
+            return np.bincount(pairs[keep, 0], minlength=n) + np.bincount(pairs[keep, 1], minlength=n)
         st = self.state(atoms)
         nl = self.nl
         z = np.zeros(st.n, dtype=np.int64)

@@ -229,12 +229,7 @@ def resolved_coordination(atoms, force_floor: float = 1e-9) -> np.ndarray:
     from ase_foam import BubbleCalculator
 
     atoms.calc = BubbleCalculator()
-    pairs, dist = atoms.calc.get_contacts(atoms)
-    a = atoms.arrays["radii"]
-    s = a[pairs[:, 0]] + a[pairs[:, 1]]
-    keep = (1.0 - dist / s) / s > force_floor
-    n = len(atoms)
-    return np.bincount(pairs[keep, 0], minlength=n) + np.bincount(pairs[keep, 1], minlength=n)
+    return atoms.calc.get_coordination(atoms, min_force=force_floor)
 
 
 def observables(paths: list[Path], t_min: float, t_max: float, lags=LAGS) -> dict:

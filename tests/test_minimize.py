@@ -190,3 +190,12 @@ def test_fmax_zero_runs_all_steps_as_in_ase(minimum3d):
     opt = FIRE(a)
     assert opt.run(fmax=0.0, steps=10) is False
     assert opt.nsteps == 10
+
+
+def test_resolved_coordination_does_not_depend_on_the_minimiser(minimum3d):
+    a, b = ripened(minimum3d, seed=4), ripened(minimum3d, seed=4)
+    minimize(a, minimizer="fire")
+    minimize(b, minimizer="fire+cg")
+    za, zb = a.calc.get_coordination(a, min_force=1e-9), b.calc.get_coordination(b, min_force=1e-9)
+    assert abs(za.mean() - zb.mean()) < 0.02
+    assert np.all(a.calc.get_coordination(a, min_force=1e-9) <= a.calc.get_coordination(a))
