@@ -246,7 +246,7 @@ def _run_cg(
     return done, stop, energy, builds
 
 
-def jacobi_preconditioner(calc: BubbleCalculator, st, shift: float = 0.0) -> np.ndarray:
+def jacobi_preconditioner(calc: BubbleCalculator, st, shift: float = 0.0, atoms: Atoms | None = None) -> np.ndarray:
     """Per-bubble inverse stiffness 1 / (sum_j V''_ij + shift), as (N, 3, 3) blocks, fixed for one CG run.
 
     Bubbles with little or no contact get the median stiffness, so a rattler
@@ -255,7 +255,7 @@ def jacobi_preconditioner(calc: BubbleCalculator, st, shift: float = 0.0) -> np.
     Gauss-Newton Hessian cost 3-10x more iterations, as they let poorly held
     bubbles slide far along their soft, often negatively curved, directions.)
     """
-    pairs, _ = calc.get_contacts()
+    pairs, _ = calc.get_contacts(atoms)
     n = st.n
     s = st.radii[pairs[:, 0]] + st.radii[pairs[:, 1]]
     c = float(calc.parameters["epsilon"]) / (s * s)
@@ -273,15 +273,18 @@ def proximal_relax(
     fmax: float,
     steps: int = 1_000_000,
     maxstep: float = 0.1,
-) -> tuple[str, int]:
+    minv: np.ndarray | None = None,
+) -> tuple[str, int, np.ndarray]:
     """Minimise U(r) + (c/2) |r - ref|^2 over the positions of ``atoms``, in place.
 
     With ``c = xi / h`` this is one implicit (backward) Euler step of
     ``xi dr/dt = F`` from ``ref`` over a time h: its stationarity condition is
     ``xi (r - ref) / h = F(r)``. The proximal term makes the problem strongly
     convex at small h, so CG converges in ~sqrt((lambda_max + c) / c)
-    iterations. Returns (stop reason, iterations); the calculator's cached
-    results are dropped (they would be the objective's, not U's).
+    iterations. ``minv`` is the preconditioner (default: Jacobi at the start,
+    :func:`jacobi_preconditioner`). Returns (stop reason, iterations, the
+    forces -dU/dr at the solution, recovered from the objective's gradient
+    without another pass); the calculator's cached results are dropped.
     """
     calc: BubbleCalculator = atoms.calc
     st = calc.state(atoms)
@@ -293,7 +296,8 @@ def proximal_relax(
     state = np.array([value, 1.0])
     status = np.full(2, -1, dtype=np.int64)
     done, stop, _, _ = _run_cg(
-        calc, st, pos, forces, np.zeros((n, 3)), jacobi_preconditioner(calc, st, c), float(c), ref, state,
+        calc, st, pos, forces, np.zeros((n, 3)), jacobi_preconditioner(calc, st, c, atoms) if minv is None else minv,
+        float(c), ref, state,
         int(steps), float(fmax), -np.inf, float(maxstep), status,
     )  # fmt: skip
     if stop == COINCIDENT:
@@ -303,7 +307,10 @@ def proximal_relax(
     reason = REASONS[stop] if stop != RUNNING else "steps"
     if stop == NONFINITE:
         raise FloatingPointError("implicit step produced a non-finite energy")
-    return reason, int(done)
+    forces += c * (pos - ref)  # the objective's force is F - c (r - ref)
+    if st.box.dim == 2:
+        forces[:, 2] = 0.0
+    return reason, int(done), forces
 
 
 class CG(Optimizer):
@@ -424,7 +431,11 @@ class CG(Optimizer):
             restart = 1.0
         else:
             restart = 0.0
-        minv = jacobi_preconditioner(calc, st) if self.precondition else np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+        minv = (
+            jacobi_preconditioner(calc, st, atoms=atoms)
+            if self.precondition
+            else np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+        )
         state = np.array([atoms.get_potential_energy(), restart])
         status = np.full(2, -1, dtype=np.int64)
         if self.nsteps == 0:

@@ -52,7 +52,7 @@ from . import kernels
 from .calculator import BubbleCalculator, foam_state, raise_if_coincident
 from .geometry import RADII, STOP_REASON, STOP_RULES, MinimumImageError, box_of, refuse_constraints
 from .io import FoamTrajectoryError, FoamTrajectoryWriter, count_frames, read
-from .minimize import MINIMIZERS, minimize, proximal_relax
+from .minimize import MINIMIZERS, jacobi_preconditioner, minimize, proximal_relax
 from .neighbors import max_image_contacts
 from .protocols import random_positions
 from .ripening import apply_rate_law, radii_from_volumes, remove_vanished, volumes_from_radii
@@ -480,6 +480,10 @@ class ImplicitRipening(QuasistaticRipening):
 
     kind = "implicit-ripening"
     integrator = "implicit"
+    # step-size control of a first-order method, h ~ sqrt(atol / err); measured at xi = 1e-3, N = 1000:
+    # safety 0.8 and growth <= 1.5 reject 10% of the steps (0.9 / 2.0: 20%) and cost 15% less
+    safety = 0.8
+    max_growth = 1.5
 
     def __init__(
         self,
@@ -517,6 +521,7 @@ class ImplicitRipening(QuasistaticRipening):
         self.n_cg_iterations = 0
         self.last_work = (0, 0)
         self._prev_step: np.ndarray | None = None
+        self._minv: np.ndarray | None = None
         QuasistaticRipening.__init__(
             self,
             atoms,
@@ -557,11 +562,16 @@ class ImplicitRipening(QuasistaticRipening):
         d.pop("dt")
         return d
 
-    def _solve(self, h: float, start: np.ndarray) -> tuple[str, int]:
+    def _solve(self, h: float, start: np.ndarray) -> tuple[str, int, np.ndarray]:
         c = self.xi / h
         # a residual g moves a position by g / (lambda + c) <= g / c: solve to solve_rtol * atol
         tol = max(self.solve_rtol * c * self.atol, 1e-14)
-        return proximal_relax(self.atoms, c, start, fmax=tol, steps=self.solve_steps)
+        # the Jacobi stiffness changes little within a frame interval: built once per interval (and N)
+        if self._minv is None or len(self._minv) != len(self.atoms):
+            self._minv = jacobi_preconditioner(self.calc, self.calc.state(self.atoms), atoms=self.atoms)
+        return proximal_relax(
+            self.atoms, c, start, fmax=tol, steps=self.solve_steps, minv=self._minv / (1 + c * self._minv)
+        )
 
     def _substep(self, h: float, forces0: np.ndarray, dv: np.ndarray) -> float | None:
         """Try one sub-step of length h; returns the error estimate, or None if it was taken with a removal."""
@@ -577,7 +587,7 @@ class ImplicitRipening(QuasistaticRipening):
             forces0 = forces0[keep]
         atoms.positions = guess
         with self._second_contact_ends_run():
-            reason, its = self._solve(h, r0)
+            reason, its, forces1 = self._solve(h, r0)
         if self.terminated:
             return None
         self.last_work = (self.last_work[0] + 1, self.last_work[1] + its)
@@ -586,7 +596,6 @@ class ImplicitRipening(QuasistaticRipening):
             raise RuntimeError(
                 f"implicit step at t = {self.time:g} (h = {h:g}) ended '{reason}' after {its} iterations"
             )
-        forces1 = atoms.get_forces()
         err = 0.5 * h / self.xi * float(np.sqrt(((forces1 - forces0) ** 2).sum(axis=1)).max())
         self._last_r0 = r0
         return None if self._removed_in_step else err
@@ -599,6 +608,7 @@ class ImplicitRipening(QuasistaticRipening):
         self.last_work = (0, 0)
         self._restart_point()
         self._prev_step = None  # no extrapolation across a frame: a resumed run has none
+        self._minv = None
         while self.time < t_end - 1e-9 * self.dt and not self.terminated:
             forces0, dv = self._forces_and_rates()
             h_req = self.h
@@ -614,7 +624,7 @@ class ImplicitRipening(QuasistaticRipening):
                 self.atoms.arrays[RADII][:] = radii
                 self.vol, self.time = vol, t
                 self.atoms.info["time"] = t
-                self.h = max(self.h_min, h * max(0.2, 0.9 * np.sqrt(self.atol / err)))
+                self.h = max(self.h_min, h * max(0.2, self.safety * np.sqrt(self.atol / err)))
                 self.n_rejected += 1
                 continue
             self.n_substeps += 1
@@ -622,7 +632,9 @@ class ImplicitRipening(QuasistaticRipening):
                 return
             self._prev_step = None if self._removed_in_step else self.atoms.positions - self._last_r0
             self._prev_h = h
-            grow = 2.0 if not err else min(2.0, max(0.2, 0.9 * np.sqrt(self.atol / err)))
+            grow = (
+                self.max_growth if not err else min(self.max_growth, max(0.2, self.safety * np.sqrt(self.atol / err)))
+            )
             # a sub-step cut short by the frame time says nothing against the step asked for
             base, grow = (h_req, min(grow, 1.0)) if h < h_req else (h, grow)
             self.h = float(np.clip(base * grow, self.h_min, self.h_max))

@@ -107,7 +107,7 @@ def work_of(dyn) -> dict:
 
 
 # ------------------------------------------------------------------ timing
-def timing(n: int, t_end: float) -> dict:
+def timing(n: int, t_end: float, only: list[str] | None = None) -> dict:
     """Side by side from one state, alternating one time unit of each protocol.
 
     QR and xi = 1e-3 run for ``t_end``, xi = 1e-4 (whose Euler is 10x dearer) for a quarter of it.
@@ -117,6 +117,8 @@ def timing(n: int, t_end: float) -> dict:
     pairs["xi=0.001"] = ("euler-0.001", "implicit-0.001", t_end)
     pairs["xi=0.0001"] = ("euler-0.0001", "implicit-0.0001", max(t_end / 4, 1.0))
     for name, (old, new, t_end) in pairs.items():
+        if only and name not in only:
+            continue
         runs = {}
         for p in (old, new):
             atoms = start_state(n, 1)
@@ -388,6 +390,7 @@ def main(argv=None) -> None:
     ap.add_argument("--t-xi", type=float, default=200.0)
     ap.add_argument("--t-timing", type=float, default=20.0, help="simulated time of each QR timing run")
     ap.add_argument("--protocols", nargs="+", default=None, help="runs: only these protocols")
+    ap.add_argument("--only", nargs="+", default=None, help="timing: only these pairs (qr, xi=0.001, xi=0.0001)")
     ap.add_argument("--runs", type=Path, default=RUNS)
     ap.add_argument("--quick", action="store_true", help="N = 250, 2 seeds, short runs (a smoke test)")
     a = ap.parse_args(argv)
@@ -395,7 +398,8 @@ def main(argv=None) -> None:
     if a.quick:
         a.n, a.seeds, a.t_qr, a.t_xi, a.t_timing = 250, a.seeds[:2], 5.0, 5.0, 2.0
     if a.part in ("timing", "all"):
-        merge("timing", {"n": a.n, **timing(a.n, a.t_timing)})
+        old = json.loads(OUT.read_text()).get("timing", {}) if (OUT.exists() and a.only) else {}
+        merge("timing", {**old, "n": a.n, **timing(a.n, a.t_timing, a.only)})
     if a.part in ("runs", "all"):
         protocols = a.protocols or ["qr-fire", "qr-fire+cg", "euler-0.001", "implicit-0.001"]
         for p in protocols:
