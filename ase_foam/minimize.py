@@ -291,10 +291,24 @@ def proximal_relax(
     n = st.n
     pos = st.positions.copy()
     ref = np.ascontiguousarray(ref, dtype=np.float64)
-    forces = atoms.get_forces().copy()
-    value = float(atoms.get_potential_energy()) + _add_proximal(pos, ref, c, forces, st.box.dim)
-    state = np.array([value, 1.0])
+    forces = np.zeros((n, 3))
     status = np.full(2, -1, dtype=np.int64)
+    box, nl = st.box, calc.nl  # the kernel directly: this runs once per implicit sub-step
+    energy = kernels.energy_forces(
+        pos,
+        st.radii,
+        box.H,
+        box.Hinv,
+        box.ortho,
+        nl.offsets,
+        nl.partners,
+        float(calc.parameters["epsilon"]),
+        forces,
+        status,
+    )
+    raise_if_coincident(status, pos)
+    value = float(energy) + _add_proximal(pos, ref, c, forces, box.dim)
+    state = np.array([value, 1.0])
     done, stop, _, _ = _run_cg(
         calc, st, pos, forces, np.zeros((n, 3)), jacobi_preconditioner(calc, st, c, atoms) if minv is None else minv,
         float(c), ref, state,
