@@ -125,6 +125,7 @@ def _dyn_kwargs(args) -> dict:
         ripening=not args.no_ripening,
         frame_dt=args.frame_dt,
         rtol=args.rtol,
+        atol=args.atol,
         stability=args.stability,
     )
     if args.properties:
@@ -144,8 +145,9 @@ def _add_dynamics_args(p):
         help="time integrator (default euler, the paper's; implicit: adaptive backward Euler by minimisation, "
         "fastest at xi <= 1e-3; 'auto' picks one for --rtol)",
     )
+    p.add_argument("--rtol", type=float, default=1e-3, help="tolerance of bs23 / target accuracy of 'auto'")
     p.add_argument(
-        "--rtol", type=float, default=1e-3, help="tolerance of bs23 / atol of implicit / target accuracy of 'auto'"
+        "--atol", type=float, default=None, help="implicit: local error target per step, length units (default 3e-4)"
     )
     p.add_argument("--t-end", type=float, default=100.0, help="simulated time to reach (default 100)")
     p.add_argument("--frame-dt", type=float, default=1.0, help="simulated time between frames (default 1)")
@@ -187,9 +189,13 @@ def cmd_ripen(args) -> int:
         print(f"integrator auto: {choice.method} (dt={choice.dt}) because {choice.reason}")
         kw.update(integrator=choice.method, dt=choice.dt)
         if choice.rtol is not None:
-            kw["rtol"] = choice.rtol
+            kw["atol" if choice.method == "implicit" else "rtol"] = choice.rtol
     if kw["integrator"] == "implicit" and kw.get("dt") is not None:
-        print("note: --dt is ignored by the implicit integrator (it chooses its steps; --rtol sets atol)")
+        print("note: --dt is ignored by the implicit integrator (it chooses its steps; --atol sets their accuracy)")
+    if kw["integrator"] != "implicit" and kw.get("atol") is not None:
+        print("note: --atol applies to --integrator implicit only", file=sys.stderr)
+    if kw["integrator"] != "implicit":
+        kw.pop("atol", None)
     ripen(atoms, args.output, xi=args.xi, t_end=args.t_end, progress=not args.no_progress, logfile=args.log, **kw)
     print(f"wrote {args.output}")
     return 0

@@ -826,14 +826,17 @@ __all__ = [
 ]
 
 
-def make_ripening(atoms: Atoms, xi: float, integrator: str = "euler", rtol: float = 1e-3, **kwargs):
+def make_ripening(
+    atoms: Atoms, xi: float, integrator: str = "euler", rtol: float = 1e-3, atol: float | None = None, **kwargs
+):
     """The viscous ripening dynamics for ``integrator``: RipeningDynamics or ImplicitRipening.
 
-    ``integrator="implicit"`` gives :class:`ImplicitRipening` (``rtol`` is its
-    ``atol``; RipeningDynamics-only arguments such as ``dt`` or ``stability``
-    are dropped); ``"auto"`` chooses among all methods, implicit included,
-    from the measured rules (:mod:`ase_foam.autoselect`); anything else is a
-    :class:`RipeningDynamics` integrator.
+    ``integrator="implicit"`` gives :class:`ImplicitRipening` with ``atol``
+    (default: its own, 3e-4); RipeningDynamics-only arguments such as ``dt``
+    or ``stability`` are dropped. ``"auto"`` chooses among all methods,
+    implicit included, the cheapest that meets ``rtol`` by the measured rules
+    (:mod:`ase_foam.autoselect`); anything else is a :class:`RipeningDynamics`
+    integrator.
     """
     if integrator == "auto":
         from .autoselect import choose_integrator
@@ -843,12 +846,17 @@ def make_ripening(atoms: Atoms, xi: float, integrator: str = "euler", rtol: floa
         integrator = choice.method
         if choice.dt is not None and kwargs.get("dt") is None:
             kwargs["dt"] = choice.dt
-        rtol = choice.rtol or rtol
+        if integrator == "implicit":
+            atol = choice.rtol if atol is None else atol
+        else:
+            rtol = choice.rtol or rtol
     if integrator == "implicit":
         keep = ("alpha", "b_mf", "trajectory", "logfile", "frame_dt", "properties", "min_bubbles", "append_trajectory")
         if not kwargs.get("ripening", True):
             raise ValueError("integrator='implicit' always ripens; use RipeningDynamics for ripening=False")
-        return ImplicitRipening(atoms, xi=xi, atol=rtol, **{k: v for k, v in kwargs.items() if k in keep})
+        if atol is not None:
+            kwargs["atol"] = atol
+        return ImplicitRipening(atoms, xi=xi, **{k: v for k, v in kwargs.items() if k in keep + ("atol", "stop_rule")})
     return RipeningDynamics(atoms, xi=xi, integrator=integrator, rtol=rtol, **kwargs)
 
 

@@ -464,7 +464,10 @@ class ImplicitRipening(QuasistaticRipening):
         Simulated time between frames, log lines and observer calls (default 0.1).
     atol : float
         Local error target per sub-step for every bubble's position (length
-        units, default 1e-3, ~2e-3 mean radii). The speed-accuracy chart of
+        units, default 3e-4, ~5e-4 mean radii: at xi = 1e-3 and 1e-4 the long-run
+        statistics then agree with the paper's Euler within the seed error bars,
+        while 1e-3 shifts <z> and the drop distribution at xi = 1e-3, measured in
+        benchmarks/results/regime_speed.json). The speed-accuracy chart of
         docs/benchmarks.md shows what each value buys.
     h_min, h_max : float or None
         Bounds of the sub-step (defaults: the paper's step xi / 10, and 0.05,
@@ -490,7 +493,7 @@ class ImplicitRipening(QuasistaticRipening):
         atoms: Atoms,
         xi: float,
         frame_dt: float = 0.1,
-        atol: float = 1e-3,
+        atol: float = 3e-4,
         h_min: float | None = None,
         h_max: float | None = 0.05,
         alpha: float = 0.05,

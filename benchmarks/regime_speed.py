@@ -16,7 +16,7 @@ seed, FIRE-relaxed starts that differ by seeded random positions):
 * QR, new: the same FIRE to 1e-5, then CG to 1e-10 (``minimizer="fire+cg"``);
 * xi = 1e-3 and 1e-4, the paper's: explicit Euler at dt = xi / 10;
 * xi = 1e-3 and 1e-4, new: :class:`~ase_foam.quasistatic.ImplicitRipening`
-  (adaptive backward Euler, each step a CG minimisation), atol = 1e-3.
+  (adaptive backward Euler, each step a CG minimisation), atol = 3e-4 (its default; also 1e-3).
 
 ``timing`` runs each pair from the same state, alternating one time unit of
 each, and reports simulated time per wall-clock hour (and its ratio); for
@@ -51,7 +51,7 @@ import numpy as np  # noqa: E402
 OUT = RESULTS / "regime_speed.json"
 RUNS = Path(__file__).parent / "_runs"
 RADII_SEED = 0
-ATOL = 1e-3
+ATOL = 3e-4  # ImplicitRipening's default; '@1e-3' in a protocol name overrides it
 LAGS = (0.1, 1.0, 10.0)
 
 
@@ -86,11 +86,12 @@ def make(protocol: str, atoms, trajectory=None):
         if "@" in arg:
             arg, dt = arg.split("@")[0], float(arg.split("@")[1])
         return QuasistaticRipening(atoms, dt=dt, minimizer=arg, trajectory=trajectory)
-    xi = float(arg)
+    arg, _, atol = arg.partition("@")  # implicit-<xi>@<atol>
+    xi, atol = float(arg), float(atol) if atol else None
     if kind == "euler":
         return RipeningDynamics(atoms, xi=xi, integrator="euler", frame_dt=0.1, trajectory=trajectory)
     if kind == "implicit":
-        return ImplicitRipening(atoms, xi=xi, atol=ATOL, frame_dt=0.1, trajectory=trajectory)
+        return ImplicitRipening(atoms, xi=xi, atol=atol or ATOL, frame_dt=0.1, trajectory=trajectory)
     if kind == "ref":
         return RipeningDynamics(atoms, xi=xi, integrator="euler", dt=xi / 40, frame_dt=0.1, stability="ignore")
     raise ValueError(protocol)
@@ -265,7 +266,14 @@ def observables(paths: list[Path], t_min: float, t_max: float, lags=LAGS) -> dic
         obs["rattler_fraction resolved"].append(float(np.mean(ratt)))
     drops = [EnergyDrops([r], delta_t=1.0).run().results for r in runs]
     obs["drop_tail_fraction"] = [float(d.tail_fraction) for d in drops]
-    obs["_drops"] = np.concatenate([d.drops for d in drops])
+    # for the distribution test, non-overlapping intervals only: the sliding windows of EnergyDrops are
+    # strongly correlated, and a KS test on them overstates the evidence by the overlap factor
+    independent = []
+    for r in runs:
+        u = r.energy[:: max(int(round(1.0 / r.frame_dt)), 1)]
+        rel = np.diff(u) / u[:-1]
+        independent.append(-rel[rel < 0])
+    obs["_drops"] = np.concatenate(independent)
     return obs
 
 
@@ -289,6 +297,7 @@ def compare(old: dict, new: dict) -> dict:
         }
     ks = ks_2samp(old["_drops"], new["_drops"])
     table["drop_distribution_ks"] = {
+        "n": [len(old["_drops"]), len(new["_drops"])],
         "statistic": float(ks.statistic),
         "p": float(ks.pvalue),
         "agree": bool(ks.pvalue > 0.01),
@@ -301,6 +310,7 @@ def stats(n: int, seeds: list[int], t_qr: float, t_xi: float) -> dict:
     pairs = {"qr": ("qr-fire", "qr-fire+cg", t_qr)}
     for xi in (1e-3, 1e-4):
         pairs[f"xi={xi:g}"] = (f"euler-{xi:g}", f"implicit-{xi:g}", t_xi)
+        pairs[f"xi={xi:g}, atol=1e-3"] = (f"euler-{xi:g}", f"implicit-{xi:g}@1e-3", t_xi)
     for name, (old, new, t_max) in pairs.items():
         paths = {p: [RUNS / f"{p}_n{n}_s{s}.traj" for s in seeds] for p in (old, new)}
         have = {p: [q for q in v if q.exists()] for p, v in paths.items()}

@@ -330,7 +330,7 @@ def regime_section(lines):
         "(N = 1000, 3D, phi = 0.75, the same Weibull radii for every seed, FIRE-relaxed starts). Old = the "
         "paper's protocol: QR with FIRE 2.0 to 1e-10 after every ripening step (dt = 0.1); explicit Euler at "
         "dt = xi/10. New = QR with FIRE to 1e-5 then CG (`minimizer='fire+cg'`); `ImplicitRipening` "
-        "(adaptive backward Euler by minimisation, atol = 1e-3).",
+        "(adaptive backward Euler by minimisation, atol = 3e-4, its default, and 1e-3).",
         "",
     ]
     t = d.get("timing")
@@ -391,8 +391,10 @@ def regime_section(lines):
         "- **ImplicitRipening**: CG iterations per sub-step, which grow as the proximal term xi/h weakens "
         "against lambda_min ~ 1e-3, and sub-steps that shrink towards xi/10 through avalanches. It is first "
         "order: its short-horizon error is far above the paper's Euler (which is converged to round-off at "
-        "xi/10) while the long-run statistics agree within the seed error bars; the gain is largest at the "
-        "smallest xi, where Euler's step is smallest.",
+        "xi/10). With atol = 3e-4 the long-run statistics agree with the paper's Euler within the seed error "
+        "bars (tables); atol = 1e-3 is cheaper but, at xi = 1e-3, lowers <z> and changes the drop "
+        "distribution measurably: long steps damp the viscous lag as a smaller xi would. The gain is largest "
+        "at the smallest xi, where Euler's step is smallest.",
         "",
     ]
     dc = d.get("dt_convergence")
