@@ -361,7 +361,7 @@ def regime_section(lines):
             seeds = ", ".join(f"{k}: {v}" for k, v in rec["seeds"].items())
             lines += [
                 f"### Statistics, {name} (seeds {seeds}; window t = {rec['window'][0]:g}-{rec['window'][1]:g}; "
-                f"ensemble cost ratio {rec['speedup']:.1f}x)",
+                f"ensemble cost ratio {rec['speedup']:.1f}x, runs made under different machine loads: the side-by-side table above is the measurement)",
                 "",
                 "| observable | old (mean +- s.e. over seeds) | new | |z| | within 2 s.e. |",
                 "|---|---|---|---|---|",
