@@ -75,8 +75,8 @@ class QuasistaticRipening(MolecularDynamics):
     conjugate gradients into the minimum (``"fire+cg"``,
     :func:`ase_foam.minimize.minimize`): rearrangements follow FIRE's path,
     only the slow final descent inside the basin is done by CG, with the same
-    minima and several times fewer force evaluations
-    (benchmarks/results/regime_speed.json).
+    minima and, measured at N = 1000, 14x less wall time per unit of simulated
+    time (benchmarks/results/regime_speed.json).
 
     Parameters
     ----------
