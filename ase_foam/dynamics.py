@@ -43,17 +43,21 @@ from ase.md.md import MolecularDynamics
 from . import integrators as I  # noqa: N812
 from . import kernels
 from .calculator import BubbleCalculator, foam_state, raise_if_coincident
-from .geometry import RADII, STOP_REASON, STOP_RULES, FoamInputError, box_of, refuse_constraints
-from .io import FoamTrajectoryError, FoamTrajectoryWriter, count_frames, read
+from .geometry import RADII, STOP_REASON, FoamInputError, box_of, check_stop_rule, refuse_constraints
+from .io import (
+    DEFAULT_FRAME_PROPERTIES,
+    FRAME_PROPERTIES,
+    FoamTrajectoryError,
+    FoamTrajectoryWriter,
+    count_frames,
+    read,
+)
 from .neighbors import VerletList
 from .protocols import random_positions
 from .ripening import radii_from_volumes, volumes_from_radii
 from .stability import REAL_STABILITY_EXTENT, lambda_max
 
 _log = logging.getLogger("ase_foam")
-
-DEFAULT_FRAME_PROPERTIES = ("energy", "energies", "stresses")
-FRAME_PROPERTIES = ("energy", "energies", "forces", "stress", "stresses")
 
 
 class DynamicsDivergedError(FloatingPointError):
@@ -160,9 +164,7 @@ class RipeningDynamics(MolecularDynamics):
         skin: float = 0.1,
         stop_rule: str = "contacts",
     ):
-        if stop_rule not in STOP_RULES:
-            raise ValueError(f"stop_rule={stop_rule!r}: choose one of {STOP_RULES}")
-        self.stop_rule = stop_rule
+        self.stop_rule = check_stop_rule(stop_rule)
         self.auto_choice = None
         if integrator == "auto":
             from .autoselect import choose_integrator

@@ -242,6 +242,12 @@ STOP_RULES = ("contacts", "radii")
 STOP_REASON = {"contacts": "multiple_contacts", "radii": "spanning"}
 
 
+def check_stop_rule(rule: str) -> str:
+    if rule not in STOP_RULES:
+        raise ValueError(f"stop_rule={rule!r}: choose one of {STOP_RULES}")
+    return rule
+
+
 def check_minimum_image(
     radii: np.ndarray, box: Box, flat_hint: bool = False, positions: np.ndarray | None = None
 ) -> None:

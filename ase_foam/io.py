@@ -36,6 +36,10 @@ from .geometry import RADII, FoamInputError
 
 FORMAT_VERSION = 1
 
+# Per-frame properties a ripening trajectory can store, and the default set (the analyses need these).
+FRAME_PROPERTIES = ("energy", "energies", "forces", "stress", "stresses")
+DEFAULT_FRAME_PROPERTIES = ("energy", "energies", "stresses")
+
 
 class FoamTrajectoryError(FoamInputError):
     """A file that is not a readable foam trajectory."""

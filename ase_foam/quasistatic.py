@@ -50,14 +50,12 @@ from ase.md.md import MolecularDynamics
 
 from . import kernels
 from .calculator import BubbleCalculator, foam_state, raise_if_coincident
-from .geometry import RADII, STOP_REASON, STOP_RULES, MinimumImageError, box_of, refuse_constraints
-from .io import FoamTrajectoryError, FoamTrajectoryWriter, count_frames, read
+from .geometry import RADII, STOP_REASON, MinimumImageError, box_of, check_stop_rule, refuse_constraints
+from .io import DEFAULT_FRAME_PROPERTIES, FoamTrajectoryError, FoamTrajectoryWriter, count_frames, read
 from .minimize import MINIMIZERS, jacobi_preconditioner, minimize, proximal_relax
 from .neighbors import max_image_contacts
 from .protocols import random_positions
 from .ripening import apply_rate_law, radii_from_volumes, remove_vanished, volumes_from_radii
-
-DEFAULT_FRAME_PROPERTIES = ("energy", "energies", "stresses")
 
 
 class QuasistaticRipening(MolecularDynamics):
@@ -134,9 +132,7 @@ class QuasistaticRipening(MolecularDynamics):
         stop_rule: str = "contacts",
     ):
         _check_positive(dt=dt, fmax=fmax, switch_fmax=switch_fmax)
-        if stop_rule not in STOP_RULES:
-            raise ValueError(f"stop_rule={stop_rule!r}: choose one of {STOP_RULES}")
-        self.stop_rule = stop_rule
+        self.stop_rule = check_stop_rule(stop_rule)
         if not (np.isfinite(alpha) and alpha >= 0):
             raise ValueError(f"alpha={alpha!r}: must be finite and >= 0")
         if not (np.isfinite(b_mf) and 0 <= b_mf < 1):

@@ -227,16 +227,9 @@ def _frames(path: Path, t_min: float, t_max: float, every: int = 1):
             yield atoms
 
 
-def resolved_coordination(atoms, force_floor: float = 1e-9) -> np.ndarray:
-    """Contacts per bubble counting only overlaps whose force exceeds ``force_floor``."""
-    from ase_foam import BubbleCalculator
-
-    atoms.calc = BubbleCalculator()
-    return atoms.calc.get_coordination(atoms, min_force=force_floor)
-
-
 def observables(paths: list[Path], t_min: float, t_max: float, lags=LAGS) -> dict:
     """Per-run observables over t in [t_min, t_max] (lists over runs)."""
+    from ase_foam import BubbleCalculator
     from ase_foam.analysis import Coordination, EnergyDrops, FoamTrajectory, StrainMSD, StressMSD
 
     runs = [FoamTrajectory.load(p).window(t_min, t_max) for p in paths]
@@ -259,7 +252,8 @@ def observables(paths: list[Path], t_min: float, t_max: float, lags=LAGS) -> dic
     for p in paths:
         z_frames, ratt = [], []
         for atoms in _frames(p, t_min, t_max, every=10):
-            z = resolved_coordination(atoms)
+            atoms.calc = BubbleCalculator()
+            z = atoms.calc.get_coordination(atoms, min_force=1e-9)
             z_frames.append(z.mean())
             ratt.append(np.mean(z < 4))
         obs["<z> resolved"].append(float(np.mean(z_frames)))
