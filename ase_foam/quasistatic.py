@@ -221,6 +221,8 @@ class QuasistaticRipening(MolecularDynamics):
         if cls.kind == QuasistaticRipening.kind:
             kwargs.setdefault("minimizer", "fire")  # frames from before the option were FIRE's
         kwargs.setdefault("stop_rule", "radii")  # and used the strict rule
+        if cls.kind == ImplicitRipening.kind:
+            kwargs.setdefault("order", 1)  # frames from before BDF2 were backward Euler's
         if "properties" in params:
             kwargs["properties"] = tuple(params["properties"])
         kwargs.update(trajectory=path, append_trajectory=True)
@@ -232,6 +234,8 @@ class QuasistaticRipening(MolecularDynamics):
         if "h" in params:
             dyn.h = float(params["h"])
         dyn._started = True  # the frame we resume from is already in the file
+        if isinstance(dyn, ImplicitRipening):
+            dyn._load_history()
         return dyn
 
     # ------------------------------------------------------- stepping
@@ -503,8 +507,14 @@ class ImplicitRipening(QuasistaticRipening):
         solve_steps: int = 1_000_000,
         solve_rtol: float = 1.0,
         stop_rule: str = "contacts",
+        order: int = 1,
     ):
         _check_positive(xi=xi, frame_dt=frame_dt, atol=atol, solve_rtol=solve_rtol)
+        if order not in (1, 2):
+            raise ValueError(f"order={order!r}: 1 (backward Euler) or 2 (BDF2)")
+        self.order = int(order)
+        self._history: list[tuple[float, np.ndarray]] = []  # (t, positions) of the last accepted states
+        self._history_path = None if trajectory is None else Path(str(trajectory) + ".bdf2.npz")
         self.solve_rtol = float(solve_rtol)
         self.xi = float(xi)
         self.atol = float(atol)
@@ -557,11 +567,13 @@ class ImplicitRipening(QuasistaticRipening):
         for key in ("fmax", "minimizer", "variant", "switch_fmax"):
             d.pop(key)
         d.update(type=self.kind, xi=self.xi, frame_dt=self.dt, atol=self.atol, h_min=self.h_min, h_max=self.h_max)
+        d["order"] = self.order
         d["h"] = self.h
         d.pop("dt")
         return d
 
     def _solve(self, h: float, start: np.ndarray) -> tuple[str, int, np.ndarray]:
+        """Minimise U + (xi / 2h) |r - start|^2 (a backward Euler step of length h from ``start``)."""
         c = self.xi / h
         # a residual g moves a position by g / (lambda + c) <= g / c: solve to solve_rtol * atol
         tol = max(self.solve_rtol * c * self.atol, 1e-14)
@@ -572,32 +584,69 @@ class ImplicitRipening(QuasistaticRipening):
             self.atoms, c, start, fmax=tol, steps=self.solve_steps, minv=self._minv / (1 + c * self._minv)
         )
 
-    def _substep(self, h: float, forces0: np.ndarray, dv: np.ndarray) -> float | None:
-        """Try one sub-step of length h; returns the error estimate, or None if it was taken with a removal."""
+    def _bdf2_setup(self, h: float, r0: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, float]:
+        """BDF2 over h from the last three accepted states: (h / gamma, ref, predictor, error factor).
+
+        Variable-step BDF2, gamma r_{n+1} - (1 + w) r_n + w^2 / (1 + w) r_{n-1}
+        = (h / xi) F(r_{n+1}) with w = h / h_{n-1} and gamma = (1 + 2w) / (1 + w),
+        is one proximal step of length h / gamma from ref. Its local error
+        C_c h^3 r^(3) is estimated by Milne's device from the gap to the quadratic
+        extrapolation through the three states (error C_p r^(3)): the error is
+        C_c / (C_c + C_p) times that gap.
+        """
+        (t2, r2), (t1, r1), (tn, _) = self._history
+        h1, h2 = tn - t1, t1 - t2
+        w = h / h1
+        gamma = (1 + 2 * w) / (1 + w)
+        ref = ((1 + w) * r0 - (w * w / (1 + w)) * r1) / gamma
+        t = tn + h  # Lagrange weights of the quadratic through t2, t1, tn at t
+        l0 = (t - t1) * (t - tn) / ((t2 - t1) * (t2 - tn))
+        l1 = (t - t2) * (t - tn) / ((t1 - t2) * (t1 - tn))
+        l2 = (t - t2) * (t - t1) / ((tn - t2) * (tn - t1))
+        predictor = l0 * r2 + l1 * r1 + l2 * r0
+        s = h + h1
+        c_c = abs(-(1 + w) * h**3 + (w * w / (1 + w)) * s**3) / (6 * gamma)
+        c_p = h * s * (s + h2) / 6
+        return h / gamma, ref, predictor, c_c / (c_c + c_p)
+
+    def _substep(self, h: float, forces0: np.ndarray, dv: np.ndarray) -> tuple[float | None, int]:
+        """Try one sub-step of length h: (error estimate or None if taken with a removal, method order)."""
         atoms = self.atoms
         r0 = atoms.positions.copy()
-        guess = r0 if self._prev_step is None else r0 + self._prev_step * (h / self._prev_h)
         self._removed_in_step = False
         if not self._ripen(h, dv):
-            return None
-        if self._removed_in_step:  # removals change the arrays: take the step, no error test
-            keep = np.isin(self._tags_before, atoms.get_tags())
-            r0, guess = r0[keep], guess[keep]
-            forces0 = forces0[keep]
+            return None, 1
+        bdf2 = self.order == 2 and len(self._history) == 3 and not self._removed_in_step
+        if bdf2:
+            h_eff, ref, guess, factor = self._bdf2_setup(h, r0)
+        else:
+            h_eff, ref = h, r0
+            guess = r0 if self._prev_step is None else r0 + self._prev_step * (h / self._prev_h)
+            if self._removed_in_step:  # removals change the arrays: take the step, no error test
+                keep = np.isin(self._tags_before, atoms.get_tags())
+                ref, guess, forces0 = r0[keep], guess[keep], forces0[keep]
         atoms.positions = guess
         with self._second_contact_ends_run():
-            reason, its, forces1 = self._solve(h, r0)
+            reason, its, forces1 = self._solve(h_eff, ref)
         if self.terminated:
-            return None
+            return None, 1
         self.last_work = (self.last_work[0] + 1, self.last_work[1] + its)
         self.n_cg_iterations += its
         if reason != "converged":
             raise RuntimeError(
                 f"implicit step at t = {self.time:g} (h = {h:g}) ended '{reason}' after {its} iterations"
             )
-        err = 0.5 * h / self.xi * float(np.sqrt(((forces1 - forces0) ** 2).sum(axis=1)).max())
-        self._last_r0 = r0
-        return None if self._removed_in_step else err
+        self._last_r0 = r0 if bdf2 else ref
+        if self._removed_in_step:
+            return None, 1
+        if bdf2:
+            gap = np.sqrt(((atoms.positions - guess) ** 2).sum(axis=1)).max()
+            return factor * float(gap), 2
+        return 0.5 * h / self.xi * float(np.sqrt(((forces1 - forces0) ** 2).sum(axis=1)).max()), 1
+
+    def _step_factor(self, err: float, order: int) -> float:
+        """The standard controller: h scales as (atol / err)^(1 / (order + 1)), with a safety margin."""
+        return max(0.2, self.safety * (self.atol / err) ** (1.0 / (order + 1)))
 
     def step(self) -> None:
         """Advance to the next frame time by error-controlled implicit sub-steps."""
@@ -606,7 +655,10 @@ class ImplicitRipening(QuasistaticRipening):
         t_end = (round(self.time / self.dt) + 1) * self.dt  # frames on exact multiples of frame_dt
         self.last_work = (0, 0)
         self._restart_point()
-        self._prev_step = None  # no extrapolation across a frame: a resumed run has none
+        # no extrapolation or multistep history across a frame: a resumed run has none
+        self._prev_step = None
+        if not self._history_continues():
+            self._history = [(self.time, self.atoms.positions.copy())]
         self._minv = None
         while self.time < t_end - 1e-9 * self.dt and not self.terminated:
             forces0, dv = self._forces_and_rates()
@@ -614,7 +666,7 @@ class ImplicitRipening(QuasistaticRipening):
             h = min(h_req, t_end - self.time)
             saved = (self.atoms.positions.copy(), self.atoms.arrays[RADII].copy(), self.vol.copy(), self.time)
             self._tags_before = self.atoms.get_tags().copy()
-            err = self._substep(h, forces0, dv)
+            err, order = self._substep(h, forces0, dv)
             if self.terminated:
                 return
             if err is not None and err > self.atol and h > self.h_min * (1 + 1e-12):
@@ -623,27 +675,70 @@ class ImplicitRipening(QuasistaticRipening):
                 self.atoms.arrays[RADII][:] = radii
                 self.vol, self.time = vol, t
                 self.atoms.info["time"] = t
-                self.h = max(self.h_min, h * max(0.2, self.safety * np.sqrt(self.atol / err)))
+                self.h = max(self.h_min, h * self._step_factor(err, order))
                 self.n_rejected += 1
                 continue
             self.n_substeps += 1
             if self._ends_run():
                 return
-            self._prev_step = None if self._removed_in_step else self.atoms.positions - self._last_r0
+            if self._removed_in_step:
+                self._prev_step = None
+                self._history = [(self.time, self.atoms.positions.copy())]
+            else:
+                self._prev_step = self.atoms.positions - self._last_r0
+                self._history = [*self._history[-2:], (self.time, self.atoms.positions.copy())]
             self._prev_h = h
-            grow = (
-                self.max_growth if not err else min(self.max_growth, max(0.2, self.safety * np.sqrt(self.atol / err)))
-            )
+            grow = self.max_growth if not err else min(self.max_growth, self._step_factor(err, order))
             # a sub-step cut short by the frame time says nothing against the step asked for
             base, grow = (h_req, min(grow, 1.0)) if h < h_req else (h, grow)
             self.h = float(np.clip(base * grow, self.h_min, self.h_max))
         self.time = t_end
         self.atoms.info["time"] = self.time
+        if self._history:  # the last sub-step lands on the frame time up to round-off: name it exactly
+            self._history[-1] = (t_end, self._history[-1][1])
+
+    # ------------------------------------------------- BDF2 history
+    def _history_continues(self) -> bool:
+        """True if the stored multistep history ends at the current state (same time, bubbles, positions)."""
+        if not self._history:
+            return False
+        t, r = self._history[-1]
+        return t == self.time and r.shape == self.atoms.positions.shape and np.array_equal(r, self.atoms.positions)
+
+    def _write_frame(self) -> None:
+        QuasistaticRipening._write_frame(self)
+        if self._history_path is None or self.order == 1:
+            return
+        # the multistep history of this frame, so that a resumed run continues bit-identically
+        # (a kill between the frame and this file costs only that: the run restarts BDF2 from one state)
+        tmp = self._history_path.with_name(self._history_path.name + ".tmp")
+        with open(tmp, "wb") as fh:
+            np.savez(
+                fh,
+                times=np.array([t for t, _ in self._history]),
+                positions=np.array([r for _, r in self._history]),
+                tags=self.atoms.get_tags(),
+            )
+        os.replace(tmp, self._history_path)
+
+    def _load_history(self) -> None:
+        """Take the BDF2 history of the last frame from its side file, if it belongs to this state."""
+        if self._history_path is None or not self._history_path.exists():
+            return
+        try:
+            with np.load(self._history_path) as data:
+                times, positions, tags = data["times"], data["positions"], data["tags"]
+                self._history = [(float(t), np.array(r)) for t, r in zip(times, positions, strict=True)]
+        except (OSError, ValueError, KeyError):
+            return
+        if not (np.array_equal(tags, self.atoms.get_tags()) and self._history_continues()):
+            self._history = []
 
     def scramble(self, seed: int | None = None) -> None:
         """Random positions (radii, ids kept); the dynamics then relaxes them at its own, viscous pace."""
         self.atoms.positions = random_positions(self.atoms, np.random.default_rng(seed))
         self._prev_step = None
+        self._history = [(self.time, self.atoms.positions.copy())]
         self.h = self.h_min
 
 

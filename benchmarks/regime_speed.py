@@ -74,7 +74,7 @@ def start_state(n: int, seed: int):
 
 
 def make(protocol: str, atoms, trajectory=None):
-    """The dynamics object of a protocol name: qr-fire, qr-fire+cg, euler-<xi>, implicit-<xi>."""
+    """The dynamics object of a protocol name: qr-fire, qr-fire+cg, euler-<xi>, implicit-<xi>, bdf2-<xi>."""
     from ase_foam import BubbleCalculator
     from ase_foam.dynamics import RipeningDynamics
     from ase_foam.quasistatic import ImplicitRipening, QuasistaticRipening
@@ -90,8 +90,9 @@ def make(protocol: str, atoms, trajectory=None):
     xi, atol = float(arg), float(atol) if atol else None
     if kind == "euler":
         return RipeningDynamics(atoms, xi=xi, integrator="euler", frame_dt=0.1, trajectory=trajectory)
-    if kind == "implicit":
-        return ImplicitRipening(atoms, xi=xi, atol=atol or ATOL, frame_dt=0.1, trajectory=trajectory)
+    if kind in ("implicit", "bdf2"):
+        order = 2 if kind == "bdf2" else 1
+        return ImplicitRipening(atoms, xi=xi, atol=atol or ATOL, frame_dt=0.1, trajectory=trajectory, order=order)
     if kind == "ref":
         return RipeningDynamics(atoms, xi=xi, integrator="euler", dt=xi / 40, frame_dt=0.1, stability="ignore")
     raise ValueError(protocol)
@@ -108,47 +109,72 @@ def work_of(dyn) -> dict:
 
 
 # ------------------------------------------------------------------ timing
-def timing(n: int, t_end: float, only: list[str] | None = None) -> dict:
+def late_state(protocol: str, n: int, t_start: float):
+    """The state at t_start of seed 1's run of ``protocol`` (the paper's method), to time the analysed regime."""
+    from ase_foam import io as fio
+
+    path = RUNS / f"{protocol}_n{n}_s1.traj"
+    if not path.exists():
+        raise SystemExit(
+            f"--t-start needs {path}: make it with `regime_speed.py runs --protocols {protocol} --seeds 1`"
+        )
+    frames = fio.read(path, ":")
+    times = np.array([f.info["time"] for f in frames])
+    k = int(np.argmin(np.abs(times - t_start)))
+    if abs(times[k] - t_start) > 0.05:
+        raise SystemExit(f"{path} has no frame near t = {t_start:g} (it ends at {times[-1]:g})")
+    atoms = frames[k]
+    atoms.info = {"time": float(times[k])}
+    return atoms
+
+
+def timing(n: int, t_end: float, only: list[str] | None = None, t_start: float = 0.0) -> dict:
     """Side by side from one state, alternating one time unit of each protocol.
 
-    QR and xi = 1e-3 run for ``t_end``, xi = 1e-4 (whose Euler is 10x dearer) for a quarter of it.
+    QR and xi = 1e-3 run for ``t_end``, xi = 1e-4 (whose Euler is 10x dearer)
+    for a quarter of it. From t = 0 (the relaxed start) unless ``t_start``:
+    then from the state of seed 1's run of the paper's method at that time,
+    where the foam has coarsened into the regime the paper analyses.
     """
     out = {}
-    pairs = {"qr": ("qr-fire", "qr-fire+cg", t_end)}
-    pairs["xi=0.001"] = ("euler-0.001", "implicit-0.001", t_end)
-    pairs["xi=0.0001"] = ("euler-0.0001", "implicit-0.0001", max(t_end / 4, 1.0))
-    for name, (old, new, t_end) in pairs.items():
+    pairs = {"qr": ("qr-fire", ["qr-fire+cg"], t_end)}
+    pairs["xi=0.001"] = ("euler-0.001", ["implicit-0.001", "bdf2-0.001"], t_end)
+    pairs["xi=0.0001"] = ("euler-0.0001", ["implicit-0.0001", "bdf2-0.0001"], max(t_end / 4, 1.0))
+    for name, (old, news, span) in pairs.items():
         if only and name not in only:
             continue
         runs = {}
-        for p in (old, new):
-            atoms = start_state(n, 1)
+        for p in (old, *news):
+            atoms = late_state(old, n, t_start) if t_start > 0 else start_state(n, 1)
             t0 = time.perf_counter()
             dyn = make(p, atoms)
             runs[p] = {"dyn": dyn, "atoms": atoms, "wall": 0.0, "setup": time.perf_counter() - t0}
-        t = 0.0
-        while t < t_end - 1e-9:
-            t = min(t + 1.0, t_end)
-            for p in (old, new):
+        t = t0_sim = runs[old]["dyn"].get_time()
+        while t < t0_sim + span - 1e-9:
+            t = min(t + 1.0, t0_sim + span)
+            for p in runs:
                 r = runs[p]
                 t0 = time.perf_counter()
                 r["dyn"].run_until(t)
                 r["wall"] += time.perf_counter() - t0
             print(f"  {name}: t = {t:g}  " + "  ".join(f"{p} {runs[p]['wall']:.1f} s" for p in runs), flush=True)
-        rec = {}
+        rec = {"t_start": float(t0_sim)}
         for p, r in runs.items():
+            span_done = float(r["dyn"].get_time()) - t0_sim
             rec[p] = {
                 "t": float(r["dyn"].get_time()),
                 "wall_s": r["wall"],
-                "time_per_hour": 3600.0 * float(r["dyn"].get_time()) / r["wall"],
+                "time_per_hour": 3600.0 * span_done / r["wall"],
                 "n_end": len(r["atoms"]),
                 **work_of(r["dyn"]),
             }
-        rec["speedup"] = rec[new]["time_per_hour"] / rec[old]["time_per_hour"]
-        if name.startswith("xi"):
-            rec["short_horizon"] = short_horizon(n, old, new)
+        rec["speedups"] = {p: rec[p]["time_per_hour"] / rec[old]["time_per_hour"] for p in news}
+        rec["new"] = news[-1]  # the default method of the regime (last listed)
+        rec["speedup"] = rec["speedups"][rec["new"]]
+        if name.startswith("xi") and t_start == 0:
+            rec["short_horizon"] = short_horizon(n, old, news)
         out[name] = rec
-        print(f"{name}: {new} / {old} = {rec['speedup']:.1f}x simulated time per hour", flush=True)
+        print(f"{name}: " + ", ".join(f"{p} / {old} = {v:.1f}x" for p, v in rec["speedups"].items()), flush=True)
     return out
 
 
@@ -158,17 +184,17 @@ def _distance(a, b) -> float:
     return float(np.sqrt(np.mean(np.sum(d**2, axis=1))) / b.arrays["radii"].mean())
 
 
-def short_horizon(n: int, old: str, new: str, horizons=(0.3, 1.0)) -> dict:
+def short_horizon(n: int, old: str, news: list[str], horizons=(0.3, 1.0)) -> dict:
     """RMS distance (mean radii) of each method to Euler at dt = xi/40, and the chaos floor."""
     xi = float(old.split("-", 1)[1])
     runs = {}
-    for p in (old, new, f"ref-{xi:g}", "floor"):
+    for p in (old, *news, f"ref-{xi:g}", "floor"):
         atoms = start_state(n, 1)
         if p == "floor":
             atoms.positions += 1e-9 * np.random.default_rng(9).standard_normal(atoms.positions.shape)
         runs[p] = (make(f"ref-{xi:g}" if p == "floor" else p, atoms), atoms)
     out = {"t": list(horizons)}
-    for key in (old, new, "floor"):
+    for key in (old, *news, "floor"):
         out[key] = []
     for h in horizons:
         snaps = {}
@@ -176,7 +202,7 @@ def short_horizon(n: int, old: str, new: str, horizons=(0.3, 1.0)) -> dict:
             dyn.run_until(h)
             snaps[p] = atoms.copy()
         ref = snaps[f"ref-{xi:g}"]
-        for key in (old, new, "floor"):
+        for key in (old, *news, "floor"):
             out[key].append(_distance(snaps[key], ref))
     return out
 
@@ -193,7 +219,12 @@ def run_one(protocol: str, n: int, seed: int, t_end: float) -> dict:
     book = json.loads(side.read_text()) if side.exists() else {"wall_s": 0.0}
     if path.exists() and fio.count_frames(path) > 0:
         kind = protocol.split("-")[0]
-        cls = {"qr": QuasistaticRipening, "euler": RipeningDynamics, "implicit": ImplicitRipening}[kind]
+        cls = {
+            "qr": QuasistaticRipening,
+            "euler": RipeningDynamics,
+            "implicit": ImplicitRipening,
+            "bdf2": ImplicitRipening,
+        }[kind]
         dyn = cls.resume(path)
     else:
         dyn = make(protocol, start_state(n, seed), trajectory=path)
@@ -305,6 +336,7 @@ def stats(n: int, seeds: list[int], t_qr: float, t_xi: float) -> dict:
     for xi in (1e-3, 1e-4):
         pairs[f"xi={xi:g}"] = (f"euler-{xi:g}", f"implicit-{xi:g}", t_xi)
         pairs[f"xi={xi:g}, atol=1e-3"] = (f"euler-{xi:g}", f"implicit-{xi:g}@1e-3", t_xi)
+        pairs[f"xi={xi:g}, BDF2"] = (f"euler-{xi:g}", f"bdf2-{xi:g}", t_xi)
     for name, (old, new, t_max) in pairs.items():
         paths = {p: [RUNS / f"{p}_n{n}_s{s}.traj" for s in seeds] for p in (old, new)}
         have = {p: [q for q in v if q.exists()] for p, v in paths.items()}
@@ -393,6 +425,10 @@ def main(argv=None) -> None:
     ap.add_argument("--t-qr", type=float, default=100.0)
     ap.add_argument("--t-xi", type=float, default=200.0)
     ap.add_argument("--t-timing", type=float, default=20.0, help="simulated time of each QR timing run")
+    ap.add_argument(
+        "--t-start", type=float, default=0.0,
+        help="timing: start from seed 1's run of the paper's method at this time (the analysed regime)",
+    )  # fmt: skip
     ap.add_argument("--protocols", nargs="+", default=None, help="runs: only these protocols")
     ap.add_argument("--only", nargs="+", default=None, help="timing: only these pairs (qr, xi=0.001, xi=0.0001)")
     ap.add_argument("--runs", type=Path, default=RUNS)
@@ -402,8 +438,9 @@ def main(argv=None) -> None:
     if a.quick:
         a.n, a.seeds, a.t_qr, a.t_xi, a.t_timing = 250, a.seeds[:2], 5.0, 5.0, 2.0
     if a.part in ("timing", "all"):
-        old = json.loads(OUT.read_text()).get("timing", {}) if (OUT.exists() and a.only) else {}
-        merge("timing", {**old, "n": a.n, **timing(a.n, a.t_timing, a.only)})
+        part = "timing" if a.t_start == 0 else "timing_late"
+        old = json.loads(OUT.read_text()).get(part, {}) if (OUT.exists() and a.only) else {}
+        merge(part, {**old, "n": a.n, **timing(a.n, a.t_timing, a.only, a.t_start)})
     if a.part in ("runs", "all"):
         protocols = a.protocols or ["qr-fire", "qr-fire+cg", "euler-0.001", "implicit-0.001"]
         for p in protocols:

@@ -1,6 +1,7 @@
 """ImplicitRipening: adaptive backward-Euler steps of xi dr/dt = F, each a minimisation."""
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -74,18 +75,21 @@ def test_volume_is_conserved_through_removals(minimum3d):
     assert sphere_volume(a.arrays["radii"], 3).sum() == pytest.approx(v0, rel=1e-12)
 
 
-def test_frames_are_evenly_spaced_and_resume_is_bit_identical(minimum3d, tmp_path):
+@pytest.mark.parametrize("order", [1, 2])
+def test_frames_are_evenly_spaced_and_resume_is_bit_identical(minimum3d, tmp_path, order):
     full = fresh(minimum3d)
-    dyn = ImplicitRipening(full, xi=1e-3, frame_dt=0.1, trajectory=tmp_path / "full.traj")
+    dyn = ImplicitRipening(full, xi=1e-3, frame_dt=0.1, trajectory=tmp_path / "full.traj", order=order)
     dyn.run(6)
     dyn.close()
     part = fresh(minimum3d)
     path = tmp_path / "part.traj"
-    dyn = ImplicitRipening(part, xi=1e-3, frame_dt=0.1, trajectory=path)
+    dyn = ImplicitRipening(part, xi=1e-3, frame_dt=0.1, trajectory=path, order=order)
     dyn.run(3)
     dyn.close()
     resumed = ImplicitRipening.resume(path)
-    assert resumed.nsteps == 3 and resumed.xi == 1e-3
+    assert resumed.nsteps == 3 and resumed.xi == 1e-3 and resumed.order == order
+    if order == 2:  # BDF2's history of the last frame travels in a side file
+        assert resumed._history and resumed._history[-1][0] == resumed.time
     resumed.run(3)
     resumed.close()
     with warnings.catch_warnings():
@@ -99,11 +103,40 @@ def test_frames_are_evenly_spaced_and_resume_is_bit_identical(minimum3d, tmp_pat
         assert np.array_equal(x.arrays["radii"], y.arrays["radii"])
 
 
-def test_deterministic(minimum3d):
+@pytest.mark.parametrize("order", [1, 2])
+def test_deterministic(minimum3d, order):
     a, b = fresh(minimum3d), fresh(minimum3d)
-    ImplicitRipening(a, xi=1e-3).run_until(0.5)
-    ImplicitRipening(b, xi=1e-3).run_until(0.5)
+    ImplicitRipening(a, xi=1e-3, order=order).run_until(0.5)
+    ImplicitRipening(b, xi=1e-3, order=order).run_until(0.5)
     assert np.array_equal(a.positions, b.positions)
+
+
+def test_bdf2_is_more_accurate_than_backward_euler_in_fewer_steps(minimum3d):
+    xi, t = 1e-3, 1.0
+    ref = fresh(minimum3d)
+    RipeningDynamics(ref, xi=xi, integrator="euler", dt=xi / 20).run_until(t)
+    out = {}
+    for order in (1, 2):
+        a = fresh(minimum3d)
+        dyn = ImplicitRipening(a, xi=xi, atol=3e-4, order=order)
+        dyn.run_until(t)
+        out[order] = (rms(a, ref), dyn.n_substeps + dyn.n_rejected)
+    assert out[2][0] < out[1][0]
+    assert out[2][1] < out[1][1]
+
+
+def test_bdf2_resume_without_its_side_file_restarts_the_history(minimum3d, tmp_path):
+    """A kill between a frame and its history file: the run goes on from one state (valid, not bit-identical)."""
+    path = tmp_path / "run.traj"
+    dyn = ImplicitRipening(fresh(minimum3d), xi=1e-3, trajectory=path, order=2)
+    dyn.run(2)
+    dyn.close()
+    Path(str(path) + ".bdf2.npz").unlink()
+    resumed = ImplicitRipening.resume(path)
+    assert resumed._history == []
+    resumed.run(2)
+    resumed.close()
+    assert fio.count_frames(path) == 5 and np.all(np.isfinite(resumed.atoms.positions))
 
 
 @pytest.mark.parametrize(
@@ -115,6 +148,7 @@ def test_deterministic(minimum3d):
         (dict(xi=1e-3, atol=0.0), "atol"),
         (dict(xi=1e-3, h_min=0.1, h_max=0.01), "h_min"),
         (dict(xi=1e-3, frame_dt=-1.0), "frame_dt"),
+        (dict(xi=1e-3, order=3), "order"),
     ],
 )
 def test_bad_parameters(minimum3d, kwargs, match):
