@@ -858,7 +858,8 @@ def make_ripening(
             raise ValueError("integrator='implicit' always ripens; use RipeningDynamics for ripening=False")
         if atol is not None:
             kwargs["atol"] = atol
-        return ImplicitRipening(atoms, xi=xi, **{k: v for k, v in kwargs.items() if k in keep + ("atol", "stop_rule")})
+        extra = ("atol", "stop_rule", "order")
+        return ImplicitRipening(atoms, xi=xi, **{k: v for k, v in kwargs.items() if k in keep + extra})
     return RipeningDynamics(atoms, xi=xi, integrator=integrator, rtol=rtol, **kwargs)
 
 

@@ -65,15 +65,25 @@ def relax(
     interval: int = 100,
     logfile=None,
     calc: BubbleCalculator | None = None,
+    minimizer: str = "fire",
+    switch_fmax: float = 1e-5,
     **fire_kwargs,
 ) -> QuenchResult:
     """FIRE-minimise ``atoms`` in place; returns a :class:`QuenchResult`.
 
     With ``trajectory`` the path is written every ``interval`` steps (energy,
     stress and positions of each frame; stress is computed only at frames).
+    ``minimizer="fire+cg"`` hands over to conjugate gradients below
+    ``switch_fmax`` (:func:`ase_foam.minimize.minimize`): the same basin (FIRE
+    has made the descent), reached several times faster; the path then ends
+    with FIRE's last frame above ``switch_fmax`` and the minimum.
     """
     import time
 
+    from .minimize import MINIMIZERS, minimize
+
+    if minimizer not in MINIMIZERS:
+        raise ValueError(f"minimizer={minimizer!r}: choose one of {MINIMIZERS}")
     calc = _calc_of(atoms, calc)
     t0 = time.perf_counter()
     opt = FIRE(atoms, variant=variant, logfile=logfile, loginterval=interval, **fire_kwargs)
@@ -87,9 +97,17 @@ def relax(
             writer.write(atoms)
 
         opt.attach(write_frame, interval=interval)
+    cg_steps = 0
     try:
-        opt.run(fmax=fmax, steps=steps)
-        if writer is not None and opt.nsteps % interval:
+        if minimizer == "fire+cg" and switch_fmax > fmax and not atoms.constraints:
+            opt.run(fmax=switch_fmax, steps=steps)
+            if opt.stop_reason == "converged":
+                res = minimize(atoms, fmax, "fire+cg", switch_fmax, max(steps - opt.nsteps, 0), variant, **fire_kwargs)
+                opt.stop_reason, cg_steps = res.reason, res.cg_steps
+                opt.nsteps += res.fire_steps
+        else:
+            opt.run(fmax=fmax, steps=steps)
+        if writer is not None and (opt.nsteps % interval or cg_steps):
             write_frame()  # the minimum itself always ends the path
     finally:
         if writer is not None:
@@ -103,7 +121,7 @@ def relax(
     return QuenchResult(
         energy=energy,
         energy_per_bubble=energy / n if n else 0.0,
-        steps=int(opt.nsteps),
+        steps=int(opt.nsteps + cg_steps),
         reason=opt.stop_reason or "steps",
         max_force=float(np.linalg.norm(forces, axis=1).max()) if n else 0.0,
         mean_z=float(z.mean()) if n else 0.0,
@@ -230,6 +248,28 @@ def inherent_structures(
     }
 
 
+def snapshots_near_a2(frames: list[Atoms], a2: float = 0.49, n: int = 12, spacing: float = 1.0) -> list[Atoms]:
+    """The ``n`` frames whose <a>^2 lies nearest ``a2``, at least ``spacing`` apart in time.
+
+    The paper's RQ ensemble matches the ripening runs' bubble sizes by taking
+    ~50 QR configurations at <a>^2 ~ 0.49 (12-13 from each of 4 seeds) and
+    quenching 20 random placements of each. Raises if fewer than ``n``
+    frames qualify.
+    """
+    a2s = np.array([float(np.mean(f.arrays[RADII])) ** 2 for f in frames])
+    times = np.array([float(f.info.get("time", k)) for k, f in enumerate(frames)])
+    chosen: list[int] = []
+    for k in np.argsort(np.abs(a2s - a2), kind="stable"):
+        if all(abs(times[k] - times[j]) >= spacing for j in chosen):
+            chosen.append(int(k))
+        if len(chosen) == n:
+            break
+    if len(chosen) < n:
+        raise ValueError(f"only {len(chosen)} frames {spacing:g} apart in time; asked for {n} near <a>^2 = {a2:g}")
+    chosen.sort()
+    return [frames[k] for k in chosen]
+
+
 def rq_seed(seed: int, snapshot: int, replica: int) -> int:
     """Deterministic seed of replica ``replica`` of snapshot ``snapshot``."""
     return int(np.random.SeedSequence([seed, snapshot, replica]).generate_state(1, np.uint64)[0] >> np.uint64(1))
@@ -245,6 +285,7 @@ def rq_ensemble(
     paths_dir: str | os.PathLike | None = None,
     path_interval: int = 100,
     progress: bool = False,
+    minimizer: str = "fire",
 ) -> list[dict]:
     """Build (or resume) a random-quench ensemble of minima.
 
@@ -255,6 +296,9 @@ def rq_ensemble(
     skips what ``out`` already holds (a torn last frame is dropped and redone),
     so an interrupted build resumes where it stopped. With ``paths_dir`` each
     relaxation path is written to ``paths_dir/rq_s{k}_r{r}.traj``.
+    ``minimizer`` is that of :func:`relax` ("fire", the paper's, or "fire+cg").
+    The paper's ensemble takes ~50 snapshots (:func:`snapshots_near_a2`) and
+    20 replicas of each.
     """
     out = Path(out)
     done: dict[tuple[int, int], dict] = {}
@@ -278,8 +322,9 @@ def rq_ensemble(
             s = rq_seed(seed, k, r)
             path = None if paths_dir is None else Path(paths_dir) / f"rq_s{k}_r{r}.traj"
             minimum, res = random_quench(
-                snapshots[k], seed=s, fmax=fmax, steps=steps, trajectory=path, interval=path_interval
-            )
+                snapshots[k], seed=s, fmax=fmax, steps=steps, trajectory=path, interval=path_interval,
+                minimizer=minimizer,
+            )  # fmt: skip
             record = {
                 "snapshot": k,
                 "replica": r,

@@ -165,24 +165,28 @@ def _foam(params: dict):
 
 
 def _ripen(params: dict, folder: Path) -> dict:
-    from .dynamics import RipeningDynamics
+    from .dynamics import make_ripening, resume_ripening
     from .io import count_frames
 
     traj = folder / "run.traj"
     t_end = float(params.get("t_end", 100.0))
     if traj.exists() and count_frames(traj) > 0:
-        dyn = RipeningDynamics.resume(traj)
+        dyn = resume_ripening(traj)
     else:
-        dyn = RipeningDynamics(
+        options = {"atol": params["atol"]} if "atol" in params else {}
+        if "order" in params:
+            options["order"] = int(params["order"])
+        dyn = make_ripening(
             _foam(params),
             xi=float(params["xi"]),
+            integrator=params.get("integrator", "euler"),
             alpha=float(params.get("alpha", 0.05)),
             b_mf=float(params.get("b_mf", 0.04)),
             dt=params.get("dt"),
-            integrator=params.get("integrator", "euler"),
             ripening=bool(params.get("ripening", True)),
             frame_dt=float(params.get("frame_dt", 1.0)),
             trajectory=traj,
+            **options,
         )
     try:
         dyn.run_until(t_end)
@@ -214,18 +218,34 @@ def _qr(params: dict, folder: Path) -> dict:
 
 def _rq(params: dict, folder: Path, source: Path | None) -> dict:
     from .io import read
-    from .protocols import rq_ensemble
+    from .protocols import rq_ensemble, snapshots_near_a2
 
-    snap = read(source / "run.traj", -1) if source is not None else _foam(params)
+    if source is None:
+        snaps = [_foam(params)]
+    elif "a2" in params:  # the paper's ensemble: QR frames at a matched <a>^2
+        snaps = snapshots_near_a2(
+            read(source / "run.traj", ":"),
+            a2=float(params["a2"]),
+            n=int(params.get("n_snapshots", 12)),
+            spacing=float(params.get("spacing", 1.0)),
+        )
+    else:
+        snaps = [read(source / "run.traj", -1)]
     records = rq_ensemble(
-        [snap],
+        snaps,
         folder / "minima.traj",
         n_per_snapshot=int(params.get("n_quench", 20)),
         seed=int(params.get("seed", 0)),
         fmax=float(params.get("fmax", 1e-10)),
+        minimizer=str(params.get("minimizer", "fire")),
     )
     u = [r["energy_per_bubble"] for r in records]
-    return {"final_n": len(snap), "mean_energy_per_bubble": sum(u) / len(u), "quenches": len(records)}
+    return {
+        "final_n": len(snaps[-1]),
+        "snapshots": [float(s.info.get("time", 0.0)) for s in snaps],
+        "mean_energy_per_bubble": sum(u) / len(u),
+        "quenches": len(records),
+    }
 
 
 def _is(params: dict, folder: Path, source: Path) -> dict:

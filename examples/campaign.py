@@ -86,6 +86,13 @@ SCALES = {
         rq=20,
         scramble_at=400.0,
         t_after=600.0,
+        # the paper's RQ ensemble: 12 QR frames at <a>^2 ~ 0.49 from each of the 4 seeds, 20 quenches each
+        rq_a2=0.49,
+        rq_snapshots=12,
+        # the methods measured to reproduce the paper's Euler statistics at a fraction of its cost
+        # (benchmarks/results/regime_speed.json); FIRE+CG for QR and the quenches likewise
+        integrators={1e-4: "implicit", 1e-3: "implicit"},
+        minimizer="fire+cg",
     ),
 }
 
@@ -115,21 +122,25 @@ def parser(description: str) -> argparse.ArgumentParser:
 def specs(scale: str) -> list[RunSpec]:
     c = SCALES[scale]
     base = {"n": c["n"], "radii_seed": 11, "frame_dt": c["frame_dt"], "t_end": c["t_end"]}
-    runs = [RunSpec("ripen", {**base, "xi": xi, "seed": s}) for xi in c["xis"] for s in c["seeds"]]
+    integrators = c.get("integrators", {})
+
+    def method(xi: float) -> dict:
+        return {"integrator": integrators[xi]} if xi in integrators else {}
+
+    runs = [RunSpec("ripen", {**base, "xi": xi, "seed": s, **method(xi)}) for xi in c["xis"] for s in c["seeds"]]
     runs += [
         RunSpec("qr", {"n": c["n"], "radii_seed": 11, "seed": s, "dt": c["qr_dt"], "t_end": c["qr_t"]})
         for s in c["seeds"]
     ]
     for xi in c["xis"]:
-        runs.append(RunSpec("is", {**base, "xi": xi, "seed": c["seeds"][0], "source": "ripen", "every": c["is_every"]}))
+        src = {**base, "xi": xi, "seed": c["seeds"][0], **method(xi)}
+        runs.append(RunSpec("is", {**src, "source": "ripen", "every": c["is_every"]}))
         for ripening in (True, False):
             runs.append(
                 RunSpec(
                     "scramble",
                     {
-                        **base,
-                        "xi": xi,
-                        "seed": c["seeds"][0],
+                        **src,
                         "source": "ripen",
                         "at": c["scramble_at"],
                         "scramble_seed": 5,
@@ -138,20 +149,12 @@ def specs(scale: str) -> list[RunSpec]:
                     },
                 )
             )
-    runs.append(
-        RunSpec(
-            "rq",
-            {
-                "n": c["n"],
-                "radii_seed": 11,
-                "seed": c["seeds"][0],
-                "dt": c["qr_dt"],
-                "t_end": c["qr_t"],
-                "source": "qr",
-                "n_quench": c["rq"],
-            },
-        )
-    )
+    qr = {"n": c["n"], "radii_seed": 11, "dt": c["qr_dt"], "t_end": c["qr_t"], "source": "qr", "n_quench": c["rq"]}
+    if "rq_a2" in c:  # the paper's: matched-size QR frames of every seed
+        extra = {"a2": c["rq_a2"], "n_snapshots": c["rq_snapshots"], "minimizer": c.get("minimizer", "fire")}
+        runs += [RunSpec("rq", {**qr, "seed": s, **extra}) for s in c["seeds"]]
+    else:  # a small ensemble from the last frame of one QR run
+        runs.append(RunSpec("rq", {**qr, "seed": c["seeds"][0]}))
     return runs
 
 

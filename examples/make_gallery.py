@@ -34,6 +34,10 @@ CAPTIONS = {
     "fig_dr2a": ("SI Fig. dr2a", "Per-bubble MSD times radius against radius at tau = 1 and 10."),
     "fig_uis": ("SI Fig. UIS", "U(t) and inherent-structure energies at the largest xi."),
     "fig_a2t": ("SI Fig. a2t", "<a>^2(t) and std(a)/<a> for each xi and QR."),
+    "fig_scaling": (
+        "Dynamical scaling (beyond the paper's figures)",
+        "<a>^2(t) against the paper's 0.49, P(a/<a>) over the window, a_max/<a>(t), U/N(t).",
+    ),
     "fig_dsdt": ("SI Fig. dsdt", "Mean contour length versus lag time (slope 1)."),
     "fig_msdsai": ("SI Fig. MSDsai", "Strain and stress MSDs by radius tertile."),
 }

@@ -93,3 +93,32 @@ def test_scramble_keeps_radii_and_ids():
     assert not np.allclose(atoms.positions, old)
     frac = atoms.get_scaled_positions(wrap=False)
     assert np.all((frac >= 0) & (frac < 1))
+
+
+def test_fire_cg_quench_reaches_a_minimum_checked_independently():
+    atoms = random_foam(200, phi=0.8, dim=3, seed=4)
+    res = protocols.relax(atoms, fmax=1e-10, minimizer="fire+cg")
+    assert res.reason == "converged"
+    fresh = atoms.copy()
+    fresh.calc = BubbleCalculator()
+    assert np.linalg.norm(fresh.get_forces(), axis=1).max() < 1e-10
+    with pytest.raises(ValueError, match="minimizer"):
+        protocols.relax(atoms, minimizer="bfgs")
+
+
+def test_snapshots_near_a2_picks_matched_sizes_spaced_in_time():
+    base = random_foam(30, phi=0.8, dim=3, seed=1, radii=np.linspace(0.9, 1.1, 30))
+    frames = []
+    for k, scale in enumerate(np.linspace(0.9, 1.1, 41)):
+        f = base.copy()
+        f.arrays["radii"] = base.arrays["radii"] * scale
+        f.info["time"] = 0.5 * k
+        frames.append(f)
+    target = float(np.mean(base.arrays["radii"])) ** 2
+    chosen = protocols.snapshots_near_a2(frames, a2=target, n=4, spacing=1.0)
+    times = [f.info["time"] for f in chosen]
+    assert times == sorted(times) and np.all(np.diff(times) >= 1.0)
+    assert 10.0 in times  # the frame at exactly the target
+    assert max(abs(np.mean(f.arrays["radii"]) ** 2 - target) for f in chosen) < 0.05 * target
+    with pytest.raises(ValueError, match="only"):
+        protocols.snapshots_near_a2(frames, a2=target, n=30, spacing=1.0)

@@ -22,12 +22,14 @@ from .rheology import (
     rheology_exponent,
     slope_at,
 )
+from .scaling import DynamicalScaling
 from .structure import Coordination, autocorrelation, frame_coordination, radius_distribution
 from .universe import FoamTrajectory, as_runs
 
 __all__ = [
     "BubbleMSD",
     "Coordination",
+    "DynamicalScaling",
     "EnergyDrops",
     "FoamTrajectory",
     "PathMSD",
