@@ -86,13 +86,17 @@ def make(protocol: str, atoms, trajectory=None):
         if "@" in arg:
             arg, dt = arg.split("@")[0], float(arg.split("@")[1])
         return QuasistaticRipening(atoms, dt=dt, minimizer=arg, trajectory=trajectory)
-    arg, _, atol = arg.partition("@")  # implicit-<xi>@<atol>
+    arg, _, atol = arg.partition("@")  # implicit-<xi>@<atol>[r<solve_rtol>]
+    atol, _, solve_rtol = atol.partition("r")
     xi, atol = float(arg), float(atol) if atol else None
+    solve = {"solve_rtol": float(solve_rtol)} if solve_rtol else {}
     if kind == "euler":
         return RipeningDynamics(atoms, xi=xi, integrator="euler", frame_dt=0.1, trajectory=trajectory)
     if kind in ("implicit", "bdf2"):
         order = 2 if kind == "bdf2" else 1
-        return ImplicitRipening(atoms, xi=xi, atol=atol or ATOL, frame_dt=0.1, trajectory=trajectory, order=order)
+        return ImplicitRipening(
+            atoms, xi=xi, atol=atol or ATOL, frame_dt=0.1, trajectory=trajectory, order=order, **solve
+        )
     if kind == "ref":
         return RipeningDynamics(atoms, xi=xi, integrator="euler", dt=xi / 40, frame_dt=0.1, stability="ignore")
     raise ValueError(protocol)
@@ -337,6 +341,7 @@ def stats(n: int, seeds: list[int], t_qr: float, t_xi: float) -> dict:
         pairs[f"xi={xi:g}"] = (f"euler-{xi:g}", f"implicit-{xi:g}", t_xi)
         pairs[f"xi={xi:g}, atol=1e-3"] = (f"euler-{xi:g}", f"implicit-{xi:g}@1e-3", t_xi)
         pairs[f"xi={xi:g}, BDF2"] = (f"euler-{xi:g}", f"bdf2-{xi:g}", t_xi)
+        pairs[f"xi={xi:g}, BDF2, solves to atol/2"] = (f"euler-{xi:g}", f"bdf2-{xi:g}@3e-4r0.5", t_xi)
     for name, (old, new, t_max) in pairs.items():
         paths = {p: [RUNS / f"{p}_n{n}_s{s}.traj" for s in seeds] for p in (old, new)}
         have = {p: [q for q in v if q.exists()] for p, v in paths.items()}

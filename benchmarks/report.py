@@ -333,25 +333,36 @@ def regime_section(lines):
         "(adaptive backward Euler by minimisation, atol = 3e-4, its default, and 1e-3).",
         "",
     ]
-    t = d.get("timing")
-    if t:
+    for part, title in (
+        ("timing", "from the relaxed start, t = 0"),
+        ("timing_late", "in the analysed regime: from the paper's run of seed 1 at a late time"),
+    ):
+        t = d.get(part)
+        if not t:
+            continue
         lines += [
-            f"### Cost, side by side (N = {t.get('n')}, one state, alternating one time unit of each)",
+            f"### Cost, side by side {title} (N = {t.get('n')}, one state, alternating one time unit of each)",
             "",
-            "| regime | old | new | old: simulated time per hour | new: simulated time per hour | speed-up | "
-            "short-horizon error, old / new (mean radii, t = 1) |",
-            "|---|---|---|---|---|---|---|",
+            "| regime | start t | old | new | old: simulated time per hour | new: simulated time per hour | "
+            "speed-up | short-horizon error, old / new (mean radii, t = 1) |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for name, rec in t.items():
             if not isinstance(rec, dict) or "speedup" not in rec:
                 continue
-            old, new = [k for k in rec if isinstance(rec[k], dict) and "time_per_hour" in rec[k]]
+            methods = [k for k in rec if isinstance(rec[k], dict) and "time_per_hour" in rec[k]]
+            old, news = methods[0], methods[1:]
+            speedups = rec.get("speedups", {news[-1]: rec["speedup"]})
             sh = rec.get("short_horizon")
-            err = f"{fmt(sh[old][-1])} / {fmt(sh[new][-1])} (chaos floor {fmt(sh['floor'][-1])})" if sh else "-"
-            lines.append(
-                f"| {name} | {old} | {new} | {rec[old]['time_per_hour']:.3g} | {rec[new]['time_per_hour']:.3g} | "
-                f"**{rec['speedup']:.1f}x** | {err} |"
-            )
+            for new in news:
+                err = "-"
+                if sh and new in sh:
+                    err = f"{fmt(sh[old][-1])} / {fmt(sh[new][-1])} (chaos floor {fmt(sh['floor'][-1])})"
+                mark = "**" if new == rec.get("new", news[-1]) else ""
+                lines.append(
+                    f"| {name} | {rec.get('t_start', 0):.0f} | {old} | {new} | {rec[old]['time_per_hour']:.3g} | "
+                    f"{rec[new]['time_per_hour']:.3g} | {mark}{speedups[new]:.1f}x{mark} | {err} |"
+                )
         lines.append("")
     st = d.get("stats")
     if st:

@@ -226,3 +226,19 @@ def report(name: str, scale: str, rows: dict) -> None:
     data = json.loads(path.read_text()) if path.exists() else {}
     data[name] = {k: {"ours": v[0], "paper": v[1]} for k, v in rows.items()}
     path.write_text(json.dumps(data, indent=1, default=str))
+
+
+def main(argv=None) -> None:
+    """Run (or continue) a scale's simulations, or some protocols of it, without drawing anything."""
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scale", choices=tuple(SCALES), default="laptop")
+    p.add_argument("--needs", nargs="*", default=None, help="only these protocols (and their sources)")
+    p.add_argument("--scheduler", default=None)
+    p.add_argument("--workers", type=int, default=None)
+    a = p.parse_args(argv)
+    study = campaign(a.scale, a.scheduler, a.workers, needs=tuple(a.needs) if a.needs else None)
+    print(study.status_text())
+
+
+if __name__ == "__main__":
+    main()

@@ -16,7 +16,7 @@ from campaign import PAPER, SCALES, campaign, find, parser, report, save  # noqa
 
 from ase_foam import io as fio  # noqa: E402
 from ase_foam.analysis import PathMSD, minima_statistics  # noqa: E402
-from ase_foam.protocols import random_quench  # noqa: E402
+from ase_foam.protocols import random_quench, snapshots_near_a2  # noqa: E402
 
 
 def main():
@@ -24,7 +24,8 @@ def main():
     c = SCALES[args.scale]
     study = campaign(args.scale, args.scheduler, args.workers, needs=("qr", "rq"))
     qr_folder = find(study, "qr", seed=c["seeds"][0])
-    rq_folder = find(study, "rq")
+    rq_folders = [study.folder(r) for r in study.runs if r.protocol == "rq"]
+    rq_folder = rq_folders[0]
     qr_frames = fio.read(qr_folder / "run.traj", ":")
     # a few recorded relaxation paths from the last QR snapshot (seeded, cached)
     paths = []
@@ -44,8 +45,21 @@ def main():
     for name, res in (("RQ", rq_path), ("QR", qr_path)):
         if res.results.fractal_dimension:
             rows[f"{name}: D_f"] = (res.results.fractal_dimension, PAPER["fractal_dimension"])
-    rq = minima_statistics(rq_folder / "minima.traj")
-    qr = minima_statistics(qr_frames[len(qr_frames) // 2 :])
+    rq = minima_statistics([m for f in rq_folders for m in fio.read(f / "minima.traj", ":")])
+    if "rq_a2" in c:  # the paper's comparison: the QR minima the RQ ensemble was built from (matched <a>^2)
+        qr_states = [
+            snap
+            for s in c["seeds"]
+            for snap in snapshots_near_a2(
+                fio.read(find(study, "qr", seed=s) / "run.traj", ":"), a2=c["rq_a2"], n=c["rq_snapshots"]
+            )
+        ]
+    else:
+        qr_states = qr_frames[len(qr_frames) // 2 :]
+    qr = minima_statistics(qr_states)
+    rows["RQ minima / QR states compared"] = (f"{len(rq['U_per_bubble'])} / {len(qr_states)}", "1000 / ~50")
+    rows["mean U/N: RQ"] = (float(rq["U_per_bubble"].mean()), "above QR")
+    rows["mean U/N: QR"] = (float(qr["U_per_bubble"].mean()), "near the lower bound of RQ")
     bins = np.linspace(
         min(rq["U_per_bubble"].min(), qr["U_per_bubble"].min()),
         max(rq["U_per_bubble"].max(), qr["U_per_bubble"].max()),
