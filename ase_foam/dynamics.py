@@ -834,7 +834,8 @@ def make_ripening(
     """The viscous ripening dynamics for ``integrator``: RipeningDynamics or ImplicitRipening.
 
     ``integrator="implicit"`` gives :class:`ImplicitRipening` with ``atol``
-    (default: its own, 3e-4); RipeningDynamics-only arguments such as ``dt``
+    (default: its own, 3e-4), ``"bdf2"`` the same at second order (``order=2``);
+    RipeningDynamics-only arguments such as ``dt``
     or ``stability`` are dropped. ``"auto"`` chooses among all methods,
     implicit included, the cheapest that meets ``rtol`` by the measured rules
     (:mod:`ase_foam.autoselect`); anything else is a :class:`RipeningDynamics`
@@ -848,10 +849,12 @@ def make_ripening(
         integrator = choice.method
         if choice.dt is not None and kwargs.get("dt") is None:
             kwargs["dt"] = choice.dt
-        if integrator == "implicit":
+        if integrator in ("implicit", "bdf2"):
             atol = choice.rtol if atol is None else atol
         else:
             rtol = choice.rtol or rtol
+    if integrator == "bdf2":
+        integrator, kwargs["order"] = "implicit", 2
     if integrator == "implicit":
         keep = ("alpha", "b_mf", "trajectory", "logfile", "frame_dt", "properties", "min_bubbles", "append_trajectory")
         if not kwargs.get("ripening", True):

@@ -6,6 +6,7 @@ Usage::
     python benchmarks/regime_speed.py runs      # the ensembles (resumable; hours of CPU at full size)
     python benchmarks/regime_speed.py stats     # statistics of whatever runs exist
     python benchmarks/regime_speed.py dtconv    # QR observables and exponents against its step dt
+    python benchmarks/regime_speed.py rules     # N = 1000 records for integrator="auto" (ase_foam/data)
     python benchmarks/regime_speed.py all       # all three
     options: --n 1000 --seeds 1 2 3 4 --t-qr 100 --t-xi 200 --runs benchmarks/_runs --quick
 
@@ -413,6 +414,63 @@ def dt_convergence(n: int, seeds: list[int], t_max: float, dts=(0.4, 0.2, 0.1, 0
     return rows
 
 
+def rules(data: dict) -> list[dict]:
+    """N = 1000 records for ``integrator="auto"`` from the side-by-side cost and the 4-seed statistics.
+
+    A method qualifies where every long-run observable agreed with the paper's
+    Euler within the seed error bars (``stats``); its cost is the side-by-side
+    wall time per unit of simulated time, in the analysed regime where measured
+    (``timing_late``). ``statistics_error`` is left out: between independent
+    chaotic trajectories it is the seed noise, which the error-bar test covers.
+    """
+    out = []
+    n = data.get("stats", {}).get("n", 1000)
+    for xi in (1e-3, 1e-4):
+        name = f"xi={xi:g}"
+        timing = data.get("timing_late", {}).get(name) or data.get("timing", {}).get(name)
+        short = data.get("timing", {}).get(name, {}).get("short_horizon", {})
+        if not timing:
+            continue
+        stats = data.get("stats", {})
+        entries = [
+            (f"euler-{xi:g}", "euler", 1.0, None, True),
+            (f"implicit-{xi:g}", "implicit", None, ATOL, stats.get(name, {}).get("all_agree")),
+            (f"bdf2-{xi:g}", "bdf2", None, ATOL, stats.get(f"{name}, BDF2", {}).get("all_agree")),
+        ]
+        for protocol, method, dt_over_paper, rtol, agree in entries:
+            if protocol not in timing or agree is None:
+                continue
+            sh = short.get(protocol)
+            out.append(
+                {
+                    "xi": xi,
+                    "n": n,
+                    "method": method,
+                    "dt_over_paper": dt_over_paper,
+                    "rtol": rtol,
+                    "evals_per_time": timing[protocol].get("force_evaluations", 0)
+                    / max(timing[protocol]["t"] - timing.get("t_start", 0.0), 1e-12),
+                    "wall_per_time": 3600.0 / timing[protocol]["time_per_hour"],
+                    "short_horizon": sh[-1] if sh else None,
+                    "statistics_error": None,
+                    "within_error_bars": bool(agree),
+                    "stable": True,
+                    "source": "benchmarks/regime_speed.py rules",
+                }
+            )
+    return out
+
+
+def install_rules(records: list[dict]) -> Path:
+    """Replace the N = 1000 regime records in ase_foam/data/integrator_rules.json by ``records``."""
+    path = Path(__file__).parent.parent / "ase_foam" / "data" / "integrator_rules.json"
+    table = json.loads(path.read_text())
+    keep = [r for r in table["rules"] if r.get("source") != "benchmarks/regime_speed.py rules"]
+    table["rules"] = keep + records
+    path.write_text(json.dumps(table, indent=1))
+    return path
+
+
 def merge(part: str, payload) -> None:
     data = json.loads(OUT.read_text()) if OUT.exists() else {}
     data[part] = payload
@@ -424,7 +482,7 @@ def merge(part: str, payload) -> None:
 def main(argv=None) -> None:
     global RUNS
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("part", choices=("timing", "runs", "stats", "dtconv", "all"))
+    ap.add_argument("part", choices=("timing", "runs", "stats", "dtconv", "rules", "all"))
     ap.add_argument("--n", type=int, default=1000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4])
     ap.add_argument("--t-qr", type=float, default=100.0)
@@ -455,6 +513,9 @@ def main(argv=None) -> None:
                 print(f"{p} seed {s}: t = {book.get('t', 0):g}, {book['wall_s']:.0f} s", flush=True)
     if a.part in ("stats", "all"):
         merge("stats", {"n": a.n, **stats(a.n, a.seeds, a.t_qr, a.t_xi)})
+    if a.part in ("rules", "all"):
+        records = rules(json.loads(OUT.read_text()))
+        print(f"{len(records)} N = {a.n} records written to {install_rules(records)}")
     if a.part in ("dtconv", "all"):
         merge("dt_convergence", {"n": a.n, **dt_convergence(a.n, a.seeds, a.t_qr)})
     print(f"wrote {OUT}")

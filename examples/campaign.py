@@ -208,6 +208,16 @@ def find(study: Study, protocol: str, **match) -> Path:
     raise KeyError(f"no {protocol} run with {match}")
 
 
+def pm(values) -> str:
+    """Mean +- standard error over seeds, as the gallery tables print it."""
+    import numpy as np
+
+    v = np.asarray(values, dtype=float)
+    if len(v) < 2:
+        return f"{v.mean():.3g}"
+    return f"{v.mean():.3g} +- {v.std(ddof=1) / np.sqrt(len(v)):.2g}"
+
+
 def save(fig, out: str, name: str) -> Path:
     path = Path(out) / name
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -181,6 +181,23 @@ class _EnsembleMSD:
             )
         return fit
 
+    def fit_runs(self, decades: float | None = None, window: str | None = None) -> np.ndarray:
+        """The exponent of each run's own MSD over the ensemble fit's window (seed-to-seed error bars).
+
+        Every run is fitted over the same lags as :meth:`fit` (the common
+        tau_max over seeds), so the spread is that of the seeds, not of
+        their windows: report ``mean`` and ``std / sqrt(n)``.
+        """
+        import warnings
+
+        from .rheology import fit_power_law
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            lo, hi = self.fit(decades=decades, window=window).xrange
+        lag = self.results.lagtimes
+        return np.array([fit_power_law(lag, m, xmin=lo, xmax=hi).exponent for m in self.results.msd_runs])
+
     def plot(self, ax=None, fit: bool = True, **kwargs):
         from .plotting import plot_msd
 

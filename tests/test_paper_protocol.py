@@ -1,0 +1,55 @@
+"""The paper's protocol choices: seed-to-seed fit error bars, auto integrator by size, the BDF2 method name."""
+
+import numpy as np
+import pytest
+from synthetic import fbm, frames_from_arrays
+
+from ase_foam import BubbleCalculator
+from ase_foam.analysis import StrainMSD
+from ase_foam.autoselect import choose_integrator
+from ase_foam.dynamics import make_ripening
+from ase_foam.protocols import relaxed_foam
+from ase_foam.quasistatic import ImplicitRipening
+
+
+def test_fit_runs_gives_each_seed_its_exponent_over_the_common_window():
+    rng = np.random.default_rng(5)
+    T, N = 400, 30
+    runs = [frames_from_arrays(20 + 0.1 * fbm(T - 1, h, 3 * N, rng).reshape(T, N, 3)) for h in (0.6, 0.7, 0.8)]
+    m = StrainMSD(runs, t_min=None).run()
+    fit = m.fit()
+    per_seed = m.fit_runs()
+    assert len(per_seed) == 3
+    assert np.all(np.diff(per_seed) > 0.1)  # the Hurst exponents order the seeds: 2H = 1.2, 1.4, 1.6
+    assert per_seed == pytest.approx([1.2, 1.4, 1.6], abs=0.15)
+    assert per_seed.mean() == pytest.approx(fit.exponent, abs=0.15)
+
+
+def test_auto_compares_costs_within_the_nearest_measured_size():
+    rules = {
+        "n": 250,
+        "rules": [
+            dict(xi=1e-3, method="euler", dt_over_paper=1.0, rtol=None, wall_per_time=1.0, short_horizon=1e-7,
+                 statistics_error=1e-7, within_error_bars=True, stable=True),
+            dict(xi=1e-3, method="euler", dt_over_paper=2.0, rtol=None, wall_per_time=0.5, short_horizon=1e-6,
+                 statistics_error=1e-6, within_error_bars=True, stable=True),
+            dict(xi=1e-3, n=1000, method="euler", dt_over_paper=1.0, rtol=None, wall_per_time=4.0,
+                 short_horizon=1e-7, statistics_error=None, within_error_bars=True, stable=True),
+            dict(xi=1e-3, n=1000, method="implicit", dt_over_paper=None, rtol=3e-4, wall_per_time=1.0,
+                 short_horizon=1e-4, statistics_error=None, within_error_bars=True, stable=True),
+        ],
+    }  # fmt: skip
+    small = choose_integrator(1e-3, 300, 1e-3, rules=rules)
+    large = choose_integrator(1e-3, 2000, 1e-3, rules=rules)
+    assert (small.method, small.dt) == ("euler", pytest.approx(2e-4))  # the N = 250 table: Euler at 2x
+    assert large.method == "implicit" and large.rtol == 3e-4  # the N = 1000 table: the 1.0 is not the 0.5 of N = 250
+    assert "N = 1000" in large.reason and "4.0x cheaper" in large.reason
+
+
+def test_make_ripening_knows_bdf2():
+    atoms, _ = relaxed_foam(200, seed=8)
+    atoms.calc = BubbleCalculator()
+    dyn = make_ripening(atoms, xi=1e-3, integrator="bdf2", atol=1e-3)
+    assert isinstance(dyn, ImplicitRipening) and dyn.order == 2 and dyn.atol == 1e-3
+    dyn.run_until(0.2)
+    assert dyn.todict()["order"] == 2
