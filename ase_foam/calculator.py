@@ -19,6 +19,7 @@ from .geometry import (
     RADII,
     Box,
     FoamInputError,
+    adopt_radii,
     check_minimum_image,
     check_positions,
     dimension_of,
@@ -89,7 +90,10 @@ class BubbleCalculator(Calculator):
 
     Pair energy ``V = (epsilon/2) (1 - r/(a_i + a_j))^2`` for overlapping
     bubbles, zero otherwise. Radii come from ``atoms.arrays['radii']``; a
-    change of radii alone triggers a recomputation.
+    change of radii alone triggers a recomputation. Frames opened with plain
+    ``ase.io.read`` (radii in ``info['radii']``) or from an extended-XYZ
+    ``radius`` column work too: their radii are moved into
+    ``arrays['radii']`` when the calculator is attached.
 
     Properties (ASE conventions):
 
@@ -147,6 +151,14 @@ class BubbleCalculator(Calculator):
         if "skin" in changed or "cell_size" in changed:
             self.nl = VerletList(self.parameters["skin"], self.parameters["cell_size"])
         return changed
+
+    def set_atoms(self, atoms: Atoms) -> None:
+        """Called by ASE on ``atoms.calc = calc``: adopt radii a plain ``ase.io.read`` left in ``info``.
+
+        Done at attach time, before the user can slice or sort the atoms, so
+        the radii move with them from then on (see :func:`ase_foam.geometry.adopt_radii`).
+        """
+        adopt_radii(atoms)
 
     # ASE compares positions, numbers, cell, pbc, charges and magmoms (with
     # np.allclose, a large part of a small system's call time) but not the

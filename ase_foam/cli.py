@@ -64,6 +64,7 @@ def _apply_config(args: argparse.Namespace, parser: argparse.ArgumentParser, sec
             raise SystemExit(f"config key {key!r} is not an option of 'ase-foam {section}'")
         if getattr(args, key) == defaults.get(key):  # not given on the command line
             setattr(args, key, value)
+            args._given = getattr(args, "_given", set()) | {key}
     return args
 
 
@@ -79,29 +80,67 @@ def _required_positionals(parser, args):
     return out
 
 
+# 2D random packings of these radii jam near phi ~ 0.84 (3D: ~0.72, SPEC 6); below it a relaxed
+# foam has no contacts and nothing ripens by contact.
+PHI_JAM = {2: 0.84, 3: 0.72}
+
+
+def _check_build_args(args) -> None:
+    """Refuse impossible foams before any work; warn about an unjammed 2D default."""
+    if getattr(args, "foam", None):
+        return
+    if args.n < args.dim + 2:
+        raise ValueError(f"-n {args.n}: a foam needs at least {args.dim + 2} bubbles in {args.dim}D")
+    if not (0 < args.phi < 1):
+        raise ValueError(f"--phi {args.phi}: the packing fraction must lie in (0, 1)")
+    if not (args.fmax >= 0):
+        raise ValueError(f"--fmax {args.fmax}: must be >= 0")
+    jam = PHI_JAM[args.dim]
+    if args.phi < jam:
+        print(
+            f"warning: --phi {args.phi:g} is below jamming ({args.dim}D foams of these radii jam near phi = {jam:g}): "
+            f"the relaxed foam will be unjammed (no contacts, no ripening by contact). "
+            f"Use --phi {jam + 0.06:.2f} or more for a jammed {args.dim}D foam",
+            file=sys.stderr,
+        )
+
+
 def _foam_from(args):
     from .build import random_foam
     from .io import read
     from .protocols import relax
 
     if getattr(args, "foam", None):
-        atoms = read(args.foam, args.frame if hasattr(args, "frame") else -1)
-        return atoms
+        return read(args.foam, getattr(args, "frame", -1))
+    _check_build_args(args)
     atoms = random_foam(args.n, phi=args.phi, dim=args.dim, seed=args.seed)
     if not getattr(args, "no_relax", False):
         res = relax(atoms, fmax=args.fmax)
         print(
             f"relaxed: {res.steps} FIRE steps, U/N = {res.energy_per_bubble:.4e}, <z> = {res.mean_z:.3f} ({res.reason})"
         )
+        if res.reason == "unjammed":
+            print(
+                f"warning: the foam is unjammed at phi = {args.phi:g} (its bubbles barely touch); "
+                f"raise --phi above ~{PHI_JAM[args.dim]:g} for a jammed foam",
+                file=sys.stderr,
+            )
     atoms.info["time"] = 0.0
     return atoms
 
 
 def _add_build_args(p, with_foam: bool = True):
     if with_foam:
-        p.add_argument("foam", nargs="?", help="starting foam (.traj, last frame used); omit to build one")
+        p.add_argument(
+            "foam",
+            nargs="?",
+            help="starting foam (.traj or extended XYZ; --frame, default the last); omit to build one",
+        )
+        p.add_argument("--frame", type=int, default=-1, help="frame of the starting foam file (default -1, the last)")
     p.add_argument("-n", type=int, default=1000, help="number of bubbles (default 1000)")
-    p.add_argument("--phi", type=float, default=0.75, help="packing fraction (default 0.75)")
+    p.add_argument(
+        "--phi", type=float, default=0.75, help="packing fraction (default 0.75; 3D jams near 0.72, 2D near 0.84)"
+    )
     p.add_argument("--dim", type=int, default=3, choices=(2, 3), help="2D or 3D foam (default 3)")
     p.add_argument("--seed", type=int, default=None, help="random seed of radii and positions")
     p.add_argument("--fmax", type=float, default=1e-10, help="FIRE force tolerance for the initial relaxation")
@@ -149,7 +188,14 @@ def _add_dynamics_args(p):
     p.add_argument(
         "--atol", type=float, default=None, help="implicit: local error target per step, length units (default 3e-4)"
     )
-    p.add_argument("--t-end", type=float, default=100.0, help="simulated time to reach (default 100)")
+    p.add_argument(
+        "--t-end",
+        type=float,
+        default=None,
+        help="absolute simulated time to reach; the clock continues from the starting frame's time "
+        "(default: --duration 100)",
+    )
+    p.add_argument("--duration", type=float, default=None, help="simulated time to run, counted from the start")
     p.add_argument("--frame-dt", type=float, default=1.0, help="simulated time between frames (default 1)")
     p.add_argument("--no-ripening", action="store_true", help="relaxation only: radii fixed")
     p.add_argument("--properties", default=None, help="frame properties, comma separated (default energies,stresses)")
@@ -163,25 +209,91 @@ def _add_dynamics_args(p):
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def cmd_ripen(args) -> int:
-    from .workflows import ripen
+BUILD_DESTS = ("foam", "frame", "n", "phi", "dim", "seed", "fmax")
+OVERRIDE_FLAGS = {
+    "xi": "xi",
+    "integrator": "integrator",
+    "dt": "dt",
+    "rtol": "rtol",
+    "atol": "atol",
+    "alpha": "alpha",
+    "b_mf": "b_mf",
+    "frame_dt": "frame_dt",
+    "properties": "properties",
+    "no_ripening": "ripening",
+}
 
+
+def _check_dynamics_args(args) -> None:
+    """Every ripen argument checked before any foam is built or relaxed."""
+    from .dynamics import RipeningDynamics
+    from .io import FRAME_PROPERTIES
+
+    if args.xi == 0:
+        raise ValueError("--xi 0 is the quasistatic limit: use 'ase-foam qr'")
+    props = tuple(args.properties.split(",")) if args.properties else ("energies", "stresses")
+    integrator = "euler" if args.integrator in ("auto", "implicit") else args.integrator
+    RipeningDynamics._validate(
+        args.xi, args.alpha, args.b_mf, args.dt, integrator, args.rtol, args.stability, 0.5, args.frame_dt, None, props
+    )
+    if args.atol is not None and not (args.atol > 0):
+        raise ValueError(f"--atol {args.atol}: must be > 0 (a length)")
+    for name in ("t_end", "duration"):
+        value = getattr(args, name)
+        if value is not None and not (value == value and abs(value) != float("inf")):
+            raise ValueError(f"--{name.replace('_', '-')} {value}: must be finite")
+    if args.duration is not None and not args.duration > 0:
+        raise ValueError(f"--duration {args.duration:g}: must be > 0")
+    bad = [p for p in props if p not in FRAME_PROPERTIES]
+    if bad:
+        raise ValueError(f"--properties: {bad} unknown; frames can store {','.join(FRAME_PROPERTIES)}")
+
+
+def cmd_ripen(args) -> int:
+    from .workflows import resolve_end, ripen
+
+    given = getattr(args, "_given", set())
+    _check_dynamics_args(args)
     if args.resume:
+        extra = sorted(d for d in BUILD_DESTS if d in given or (d == "foam" and args.foam))
+        if extra:
+            raise ValueError(
+                f"--resume continues the foam of {args.resume}; {', '.join(extra)} would start another one. "
+                f"Drop them, or branch a new run from a frame: ase-foam ripen {args.resume} --frame -1 ... -o new.traj"
+            )
+        overrides = {}
+        for dest, key in OVERRIDE_FLAGS.items():
+            if dest in given:
+                value = getattr(args, dest)
+                if dest == "no_ripening":
+                    value = not value
+                elif dest == "properties":
+                    value = tuple(value.split(","))
+                overrides[key] = value
         ripen(
             None,
             args.resume,
             xi=args.xi,
             t_end=args.t_end,
+            duration=args.duration,
             resume=True,
             progress=not args.no_progress,
             logfile=args.log,
+            overrides=overrides,
+            stability=args.stability,
         )
         return 0
-    if args.xi == 0:
-        print("xi = 0 is the quasistatic limit: use 'ase-foam qr'", file=sys.stderr)
-        return 2
-    atoms = _foam_from(args)
+    if args.t_end is None and args.duration is None:
+        args.duration = 100.0
+    if args.foam:
+        atoms = _foam_from(args)
+        t_end = resolve_end(float(atoms.info.get("time", 0.0)), args.t_end, args.duration, where=args.foam)
+    else:
+        _check_build_args(args)
+        t_end = resolve_end(0.0, args.t_end, args.duration)
+        atoms = _foam_from(args)
     kw = _dyn_kwargs(args)
+    kw.pop("stability")
     if args.integrator == "auto":
         from .autoselect import choose_integrator
 
@@ -196,7 +308,16 @@ def cmd_ripen(args) -> int:
         print("note: --atol applies to --integrator implicit only", file=sys.stderr)
     if kw["integrator"] != "implicit":
         kw.pop("atol", None)
-    ripen(atoms, args.output, xi=args.xi, t_end=args.t_end, progress=not args.no_progress, logfile=args.log, **kw)
+    ripen(
+        atoms,
+        args.output,
+        xi=args.xi,
+        t_end=t_end,
+        progress=not args.no_progress,
+        logfile=args.log,
+        stability=args.stability,
+        **kw,
+    )
     print(f"wrote {args.output}")
     return 0
 
@@ -324,8 +445,18 @@ def cmd_show(args) -> int:
     from .plotting import animate, snapshot, write_extxyz
 
     if args.extxyz:
-        write_extxyz(args.extxyz, read(args.source, ":"))
-        print(f"wrote {args.extxyz} (OVITO reads the 'radius' column as particle radius)")
+        given = getattr(args, "_given", set())
+        frames = read(args.source, args.frame) if "frame" in given else read(args.source, f"::{args.every}")
+        n = write_extxyz(args.extxyz, frames, wrap=args.wrap)
+        print(
+            f"wrote {args.extxyz}: {n} frame(s); OVITO reads 'radius' as the particle radius and 'id' as the "
+            + (
+                "identifier (positions wrapped into the cell)"
+                if args.wrap
+                else "identifier. Positions are unwrapped (exact displacements): add OVITO's 'Wrap at periodic "
+                "boundaries' modifier, or write with --wrap"
+            )
+        )
         return 0
     if args.animate:
         frames = read(args.source, f"::{args.every}")
@@ -473,8 +604,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--projection", action="store_true", help="3D: project all bubbles instead of a slice")
     p.add_argument("--animate", default=None, help="write an animation (.gif/.mp4)")
-    p.add_argument("--every", type=int, default=1, help="animation: every k-th frame")
-    p.add_argument("--extxyz", default=None, help="write extended XYZ (radius column) instead")
+    p.add_argument("--every", type=int, default=1, help="animation and --extxyz: every k-th frame")
+    p.add_argument(
+        "--extxyz",
+        default=None,
+        help="write extended XYZ for OVITO instead (radius and id columns; --frame one frame, else every "
+        "--every-th frame)",
+    )
+    p.add_argument("--wrap", action="store_true", help="--extxyz: positions wrapped into the cell")
     p.add_argument("-o", "--output", default="snapshot.png")
     p.set_defaults(func=cmd_show, section="show")
 
@@ -488,9 +625,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _given_dests(parser: argparse.ArgumentParser, argv: list[str], args: argparse.Namespace) -> set[str]:
+    """The destinations set on the command line (a value equal to the default counts as given)."""
+    sub = parser._subparsers._group_actions[0].choices.get(args.command)
+    if sub is None:
+        return set()
+    given = set()
+    flags = {a.split("=", 1)[0] for a in argv if a.startswith("-")}
+    for action in sub._actions:
+        if any(opt in flags for opt in action.option_strings):
+            given.add(action.dest)
+    return given
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args._given = _given_dests(parser, sys.argv[1:] if argv is None else argv, args)
     if getattr(args, "config", None):
         sub = [
             a for a in parser._subparsers._group_actions[0].choices.values() if a.get_default("section") == args.section

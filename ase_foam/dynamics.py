@@ -43,7 +43,15 @@ from ase.md.md import MolecularDynamics
 from . import integrators as I  # noqa: N812
 from . import kernels
 from .calculator import BubbleCalculator, foam_state, raise_if_coincident
-from .geometry import RADII, STOP_REASON, FoamInputError, box_of, check_stop_rule, refuse_constraints
+from .geometry import (
+    RADII,
+    STOP_REASON,
+    FoamInputError,
+    box_of,
+    check_stop_rule,
+    refuse_constraints,
+    stop_line,
+)
 from .io import (
     DEFAULT_FRAME_PROPERTIES,
     FRAME_PROPERTIES,
@@ -400,6 +408,23 @@ class RipeningDynamics(MolecularDynamics):
         return dt_crit
 
     # ------------------------------------------------------------ running
+    @property
+    def stop_reason(self) -> str | None:
+        """Why the run stopped (None while it runs); setting it writes the stop line to the log."""
+        return getattr(self, "_stop_reason", None)
+
+    @stop_reason.setter
+    def stop_reason(self, reason: str | None) -> None:
+        first = reason is not None and getattr(self, "_stop_reason", None) is None
+        self._stop_reason = reason
+        if first and getattr(self, "_logfile", None) is not None:
+            text = stop_line(reason, self.get_time(), len(self.pos))
+            if self._logfile == "-":
+                print(text, end="")
+            elif self._log_fh is not None:
+                self._log_fh.write(text)
+                self._log_fh.flush()
+
     @property
     def terminated(self) -> bool:
         return self.stop_reason in ("spanning", "multiple_contacts", "too_few")

@@ -170,13 +170,66 @@ def packing_fraction(atoms: Atoms) -> float:
     return float(np.sum(sphere_volume(get_radii(atoms), box.dim)) / box.measure)
 
 
+# Where radii can arrive from outside ase_foam: ``info['radii']`` is where ase_foam's
+# .traj frames keep them (ASE's Trajectory drops custom per-atom arrays), so plain
+# ``ase.io.read`` / ``ase gui`` put them there; ``arrays['radius']`` is the extended-XYZ
+# column that ase_foam and OVITO write.
+RADIUS_COLUMN = "radius"
+
+NO_RADII_ADVICE = (
+    "read foam files with ase_foam.io.read / ase_foam.io.iread (they restore arrays['radii'] and the ids), "
+    "or set atoms.set_array('radii', a) (shape (N,), all > 0), or build with ase_foam.random_foam. "
+    "Files written by ASE's own writers (ase.md / ase.optimize with trajectory='x.traj') hold no radii: "
+    "pass trajectory=ase_foam.io.Trajectory('x.traj', 'w'), or read them with ase_foam.io.read(path, radii=a)"
+)
+
+
+def adopt_radii(atoms: Atoms) -> bool:
+    """Move radii found in ``info['radii']`` or ``arrays['radius']`` into ``arrays['radii']``.
+
+    ``ase.io.read`` of an ase_foam .traj leaves the radii in ``info``, where
+    ASE does not keep them aligned with the atoms (slicing, deleting or
+    sorting atoms leaves ``info`` untouched); ``arrays`` is where ASE does.
+    Moving them (not copying) leaves one authoritative place. Returns True
+    when ``arrays['radii']`` is present afterwards.
+
+    Raises
+    ------
+    FoamInputError
+        When ``info['radii']`` does not hold one radius per atom (the atoms
+        were sliced or deleted after a plain ``ase.io.read``).
+    """
+    if RADII in atoms.arrays:
+        return True
+    info_radii = atoms.info.get(RADII)
+    if info_radii is not None:
+        a = np.asarray(info_radii, dtype=np.float64)
+        if a.shape != (len(atoms),):
+            raise FoamInputError(
+                f"atoms.info['radii'] holds {a.size} radii but the atoms has {len(atoms)} bubbles: the atoms were "
+                "sliced or deleted after a plain ase.io.read, which leaves info behind. Read with "
+                "ase_foam.io.read (radii in arrays['radii'], which ASE keeps aligned), then slice"
+            )
+        atoms.set_array(RADII, a.copy())
+        del atoms.info[RADII]
+        atoms.info.pop("ase_foam_format", None)
+        return True
+    if RADIUS_COLUMN in atoms.arrays:
+        a = np.asarray(atoms.arrays[RADIUS_COLUMN], dtype=np.float64).reshape(len(atoms))
+        atoms.set_array(RADII, a.copy())
+        del atoms.arrays[RADIUS_COLUMN]
+        return True
+    return False
+
+
 def get_radii(atoms: Atoms) -> np.ndarray:
-    """Validated radii of ``atoms`` (float64 view of ``atoms.arrays['radii']``)."""
-    if RADII not in atoms.arrays:
-        raise FoamInputError(
-            "atoms has no bubble radii: set atoms.arrays['radii'] (shape (N,), all > 0), "
-            "e.g. atoms.set_array('radii', a) or build with ase_foam.random_foam"
-        )
+    """Validated radii of ``atoms`` (float64 view of ``atoms.arrays['radii']``).
+
+    Radii left by a plain ``ase.io.read`` in ``info['radii']``, or in an
+    extended-XYZ ``radius`` column, are adopted first (:func:`adopt_radii`).
+    """
+    if not adopt_radii(atoms):
+        raise FoamInputError("atoms has no bubble radii: " + NO_RADII_ADVICE)
     a = atoms.arrays[RADII]
     if a.shape != (len(atoms),):
         raise FoamInputError(
@@ -240,6 +293,24 @@ def refuse_constraints(atoms, who: str) -> None:
 # as soon as the two largest radii reach half the box height.
 STOP_RULES = ("contacts", "radii")
 STOP_REASON = {"contacts": "multiple_contacts", "radii": "spanning"}
+
+
+# Why a run stopped, in words for the log and the screen (keys: the dynamics' stop_reason).
+STOP_MEANING = {
+    "multiple_contacts": "two bubbles overlap through two periodic images at once, where the paper ends its runs; "
+    "a larger foam (more bubbles) runs longer",
+    "spanning": "the two largest bubbles reached half the box height (stop_rule='radii'); "
+    "a larger foam runs longer, stop_rule='contacts' (the paper's rule) somewhat longer",
+    "too_few": "fewer bubbles are left than min_bubbles",
+    "diverged": "the integration diverged: use a smaller dt or an implicit integrator",
+    "solver": "an implicit solve failed: use a smaller step",
+    "dt_underflow": "the adaptive step size underflowed: loosen rtol or check the foam for extreme overlaps",
+}
+
+
+def stop_line(reason: str, time: float, n_bubbles: int) -> str:
+    """The one log line that says why a run stopped (starts with '#', so log parsers skip it)."""
+    return f"# stopped at t = {time:.6g} with N = {n_bubbles}: {reason} ({STOP_MEANING.get(reason, 'see the error')})\n"
 
 
 def check_stop_rule(rule: str) -> str:

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import math
 import time
+from contextlib import contextmanager
 from typing import IO
 
 import numpy as np
@@ -275,7 +276,10 @@ class FIRE(Optimizer):
         with a BubbleCalculator only.
     logfile, trajectory, append_trajectory, loginterval
         As for every ASE optimizer; log lines, like trajectory frames, are
-        written every ``loginterval`` steps.
+        written every ``loginterval`` steps. A trajectory named by a path
+        holds foam frames (radii in ``info['radii']``, ids in tags, as
+        :mod:`ase_foam.io` writes them), so ``ase_foam.io.read`` restores the
+        radii; atoms without radii get ASE's plain frames.
     fast : bool or None
         Use the numba fast path (None: whenever the calculator is a
         BubbleCalculator on plain Atoms).
@@ -384,6 +388,21 @@ class FIRE(Optimizer):
         self.iteration = 0
         self.n_uphill = 0
         self.n_builds = 0
+
+    @contextmanager
+    def _opentraj(self):
+        # ASE opens an ase.io.Trajectory per frame, which drops the radii; a foam gets a foam writer
+        from .geometry import adopt_radii
+        from .io import FoamTrajectoryWriter
+
+        target = self._orig_trajectory
+        images = self.atoms.iterimages() if hasattr(self.atoms, "iterimages") else [self.atoms]
+        if hasattr(target, "write") or not all(adopt_radii(a) for a in images):
+            with super()._opentraj() as traj:
+                yield traj
+            return
+        with FoamTrajectoryWriter(target, "a") as traj:
+            yield traj
 
     def todict(self) -> dict:
         d = Optimizer.todict(self)

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from ase import Atoms
 
-from .geometry import RADII, box_of
+from .geometry import box_of, get_radii
 
 COLOR_BY = ("coordination", "pressure", "shear", "energy", "radius", None)
 
@@ -30,7 +30,7 @@ def _colour_values(atoms: Atoms, color_by: str | None) -> tuple[np.ndarray | Non
     if color_by is None:
         return None, ""
     if color_by == "radius":
-        return atoms.arrays[RADII], "radius a"
+        return get_radii(atoms), "radius a"
     calc = atoms.calc if isinstance(atoms.calc, BubbleCalculator) else BubbleCalculator()
     a = atoms.copy()
     a.calc = calc
@@ -71,7 +71,7 @@ def snapshot(
         _, ax = plt.subplots(figsize=(5, 5))
     L = np.diag(box.H)
     pos = atoms.positions % L if wrap else atoms.positions.copy()
-    a = atoms.arrays[RADII]
+    a = get_radii(atoms)
     values, label = _colour_values(atoms, color_by)
     if box.dim == 3 and not projection:
         z0 = L[2] / 2 if z0 is None else z0
@@ -149,20 +149,52 @@ def animate(frames, path: str | os.PathLike, color_by: str | None = "coordinatio
     return outdir
 
 
-def write_extxyz(path: str | os.PathLike, frames) -> None:
-    """Extended XYZ with a ``radius`` column (OVITO maps it to particle radius), ids and energies if present."""
+def write_extxyz(path: str | os.PathLike, frames, wrap: bool = False) -> int:
+    """Write foam frames as extended XYZ for OVITO (and back into ase_foam); returns the frame count.
+
+    Columns: ``radius`` (OVITO maps it to the particle radius on import),
+    ``id`` (OVITO's particle identifier; the persistent bubble id) and, when
+    the frames carry them, per-bubble ``energies`` and ``stresses`` (ASE's
+    names, so ``ase.io.read`` restores them as calculator results); per
+    frame the ``time``, ``energy`` and ``stress``. :func:`ase_foam.io.read`
+    reads such a file back to the same foam frames.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        Output file (.xyz / .extxyz).
+    frames : Atoms or iterable of Atoms
+        Foam frames (radii in ``arrays['radii']``).
+    wrap : bool
+        Write positions wrapped into the cell (what OVITO shows without a
+        "Wrap at periodic boundaries" modifier). The default keeps ase_foam's
+        unwrapped positions, which displacement analyses need; wrapped files
+        are marked ``positions_wrapped=True`` and ase_foam's MSD analyses
+        refuse them.
+    """
+    from ase.calculators.singlepoint import SinglePointCalculator
     from ase.io import write
 
     if isinstance(frames, Atoms):
         frames = [frames]
+    keep = ("energy", "free_energy", "stress", "energies", "stresses", "forces")
     out = []
     for f in frames:
         a = Atoms(numbers=f.numbers, positions=f.positions, cell=f.cell, pbc=f.pbc)
-        a.set_array("radius", np.asarray(f.arrays[RADII], dtype=float))
+        if wrap:
+            a.wrap()
+            a.info["positions_wrapped"] = True
+        a.set_array("radius", get_radii(f).copy())
         a.set_array("id", f.get_tags().astype(int))
-        if f.calc is not None and "energies" in f.calc.results:
-            a.set_array("energy", np.asarray(f.calc.results["energies"], dtype=float))
-        if "time" in f.info:
-            a.info["time"] = float(f.info["time"])
+        for key in ("time", "step"):
+            if key in f.info:
+                a.info[key] = f.info[key]
+        results = getattr(f.calc, "results", None) or {}
+        results = {k: np.array(v) if np.ndim(v) else v for k, v in results.items() if k in keep}
+        if "stresses" in results and "stress" not in results:
+            results["stress"] = results["stresses"].sum(axis=0)
+        if results:
+            a.calc = SinglePointCalculator(a, **results)
         out.append(a)
     write(str(path), out, format="extxyz")
+    return len(out)

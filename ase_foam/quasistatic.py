@@ -50,7 +50,15 @@ from ase.md.md import MolecularDynamics
 
 from . import kernels
 from .calculator import BubbleCalculator, foam_state, raise_if_coincident
-from .geometry import RADII, STOP_REASON, MinimumImageError, box_of, check_stop_rule, refuse_constraints
+from .geometry import (
+    RADII,
+    STOP_REASON,
+    MinimumImageError,
+    box_of,
+    check_stop_rule,
+    refuse_constraints,
+    stop_line,
+)
 from .io import DEFAULT_FRAME_PROPERTIES, FoamTrajectoryError, FoamTrajectoryWriter, count_frames, read
 from .minimize import MINIMIZERS, jacobi_preconditioner, minimize, proximal_relax
 from .neighbors import max_image_contacts
@@ -184,6 +192,26 @@ class QuasistaticRipening(MolecularDynamics):
     @property
     def terminated(self) -> bool:
         return self.stop_reason is not None
+
+    @property
+    def stop_reason(self) -> str | None:
+        """Why the run stopped (None while it runs); setting it writes the stop line to the log."""
+        return getattr(self, "_stop_reason", None)
+
+    @stop_reason.setter
+    def stop_reason(self, reason: str | None) -> None:
+        first = reason is not None and getattr(self, "_stop_reason", None) is None
+        self._stop_reason = reason
+        target = getattr(self, "_log_target", None)
+        if first and target is not None:
+            text = stop_line(reason, self.time, len(self.atoms))
+            if target == "-":
+                print(text, end="")
+            elif hasattr(target, "write"):
+                target.write(text)
+            else:
+                with open(target, "a") as fh:
+                    fh.write(text)
 
     def todict(self) -> dict:
         return {

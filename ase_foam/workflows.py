@@ -13,7 +13,8 @@ from ase import Atoms
 
 from .calculator import BubbleCalculator
 from .dynamics import QuasistaticRipening, RipeningDynamics, make_ripening, resume_ripening
-from .io import count_frames, read
+from .geometry import STOP_MEANING
+from .io import DEFAULT_FRAME_PROPERTIES, count_frames, read
 
 
 class DeferredInterrupt:
@@ -49,11 +50,13 @@ class DeferredInterrupt:
         return False
 
 
-def progress_bar(total: float, desc: str, enabled: bool = True, unit: str = "t"):
+def progress_bar(total: float, desc: str, enabled: bool = True, unit: str = "t", initial: float = 0.0):
+    """A tqdm bar over simulated time from ``initial`` to ``total`` (a resumed run starts where it stands)."""
     from tqdm.auto import tqdm
 
     return tqdm(
         total=total,
+        initial=initial,
         desc=desc,
         unit=unit,
         disable=not enabled,
@@ -62,33 +65,175 @@ def progress_bar(total: float, desc: str, enabled: bool = True, unit: str = "t")
     )
 
 
+# Arguments that change how the run continues and that a resumed run can honour; they are
+# recorded in every later frame's info['dynamics'].
+RESUME_OVERRIDES = ("xi", "integrator", "dt", "rtol", "atol", "alpha", "b_mf", "frame_dt", "properties", "ripening")
+
+
+def resolve_end(t0: float, t_end: float | None, duration: float | None, where: str = "") -> float:
+    """The absolute end time of a run that starts at ``t0``, from ``t_end`` (absolute) or ``duration``.
+
+    The clock of a run continues from its starting frame (a branch from a
+    frame at t = 135 runs on from 135), so ``t_end`` is absolute simulated
+    time and ``duration`` is counted from ``t0``. An end at or before the
+    start is an error, not an empty run.
+    """
+    if t_end is not None and duration is not None:
+        raise ValueError("give --t-end (absolute time) or --duration (time from the start), not both")
+    if duration is not None:
+        if not (math.isfinite(duration) and duration > 0):
+            raise ValueError(f"--duration {duration:g}: must be finite and > 0")
+        return t0 + duration
+    if t_end is None:
+        raise ValueError("no end time: give --t-end (absolute simulated time) or --duration (time from the start)")
+    if not math.isfinite(t_end):
+        raise ValueError(f"--t-end {t_end}: must be finite")
+    if t_end <= t0 + 1e-12:
+        raise ValueError(
+            f"the run would end at t = {t_end:g}, {'before' if t_end < t0 else 'where'} it starts: "
+            f"{where or 'the foam'} is at t = {t0:g}. --t-end is absolute simulated time (the clock continues "
+            f"from the starting frame): use --t-end {t0 + max(t_end, 1.0):g}, or --duration {max(t_end, 1.0):g} "
+            "to run for that long"
+        )
+    return float(t_end)
+
+
+def _resumed(out: Path, overrides: dict, logfile, stability: str):
+    """The dynamics continuing ``out``, with ``overrides`` of its stored parameters applied."""
+    from .dynamics import default_dt
+    from .quasistatic import ImplicitRipening
+
+    last = read(out, -1)
+    params = dict(last.info.get("dynamics") or {})
+    kind = params.get("type")
+    if kind not in ("ripening-dynamics", ImplicitRipening.kind):
+        raise ValueError(
+            f"{out}: its last frame holds no viscous-ripening parameters (type {kind!r}); 'ripen --resume' "
+            "continues runs written by 'ase-foam ripen' (quasistatic runs: QuasistaticRipening.resume)"
+        )
+    unknown = set(overrides) - set(RESUME_OVERRIDES)
+    if unknown:
+        raise ValueError(f"cannot change {sorted(unknown)} when resuming; it can change {RESUME_OVERRIDES}")
+    stored_integrator = "implicit" if kind == ImplicitRipening.kind else params.get("integrator", "euler")
+    integrator = overrides.get("integrator", stored_integrator)
+    if integrator == "auto":
+        raise ValueError("--integrator auto is not available with --resume: name the integrator to continue with")
+    changed = {k: (params.get(k, stored_integrator if k == "integrator" else None), v) for k, v in overrides.items()}
+    changed = {
+        k: (old, new)
+        for k, (old, new) in changed.items()
+        if old != new and not (k == "properties" and list(old or []) == list(new))
+    }
+    if not changed:
+        return resume_ripening(out, logfile=logfile)
+    print(
+        f"resuming {out} at t = {last.info.get('time', 0.0):g} with "
+        + ", ".join(f"{k} {old} -> {new}" for k, (old, new) in changed.items())
+        + " (recorded in every later frame's info['dynamics'])"
+    )
+    # A new dynamics from the last frame, appending to the same file: one path for every change, so
+    # the parameters are exactly the stored ones except the overridden (and those that follow them).
+    t0 = float(last.info.get("time", 0.0))
+    xi = float(overrides.get("xi", params["xi"]))
+    frame_dt = float(overrides.get("frame_dt", params.get("frame_dt", 1.0)))
+    kw = dict(
+        xi=xi,
+        alpha=float(overrides.get("alpha", params.get("alpha", 0.05))),
+        b_mf=float(overrides.get("b_mf", params.get("b_mf", 0.04))),
+        frame_dt=frame_dt,
+        properties=tuple(overrides.get("properties", params.get("properties", DEFAULT_FRAME_PROPERTIES))),
+        min_bubbles=params.get("min_bubbles"),
+        stop_rule=params.get("stop_rule", "contacts"),
+        trajectory=out,
+        append_trajectory=True,
+        logfile=logfile,
+    )
+    same_family = (integrator == "implicit") == (stored_integrator == "implicit")
+    if integrator == "implicit":
+        if "atol" in overrides or (same_family and "atol" in params):
+            kw["atol"] = float(overrides.get("atol", params.get("atol")))
+        if same_family and "xi" not in changed:
+            kw.update(h_min=params.get("h_min"), h_max=params.get("h_max", 0.05))
+        if not overrides.get("ripening", True):
+            raise ValueError("the implicit integrator always ripens; drop --no-ripening or choose another integrator")
+        steps = round(t0 / frame_dt)  # one step per frame
+    else:
+        keep_dt = same_family and not ({"xi", "integrator"} & set(changed))
+        dt = overrides.get("dt", params.get("dt") if keep_dt else None)
+        dt = default_dt(xi) if dt is None else float(dt)
+        kw.update(
+            dt=dt,
+            rtol=float(overrides.get("rtol", params.get("rtol", 1e-3))),
+            ripening=bool(overrides.get("ripening", params.get("ripening", True))),
+            stability=stability,
+            max_disp=params.get("max_disp", 0.5),
+            skin=params.get("skin", 0.1),
+        )
+        # fixed-step frames fall on steps that are multiples of frame_dt / dt: count steps as if the whole
+        # run had used this step, so the frames stay frame_dt apart from the last one
+        steps = round(t0 / frame_dt) * max(1, round(frame_dt / dt))
+    atoms = last
+    atoms.calc = BubbleCalculator(epsilon=params.get("epsilon", 1.0))
+    for key in ("dynamics", "rng_state", "dt_next"):
+        atoms.info.pop(key, None)
+    atoms.info["step"] = int(steps)
+    if integrator == "implicit":
+        dyn = ImplicitRipening(atoms, **{k: v for k, v in kw.items() if v is not None or k != "min_bubbles"})
+    else:
+        dyn = RipeningDynamics(atoms, integrator=integrator, **kw)
+    if isinstance(dyn, RipeningDynamics):
+        dyn._t_frame_last = dyn.get_time()  # the frame we start from is already in the file
+    dyn._started = True
+    return dyn
+
+
 def ripen(
     atoms: Atoms | None,
     out: str | os.PathLike,
     xi: float,
-    t_end: float,
+    t_end: float | None = None,
     resume: bool = False,
     progress: bool = True,
     logfile: str | None = None,
+    duration: float | None = None,
+    overrides: dict | None = None,
+    stability: str = "raise",
     **dyn_kwargs,
 ) -> RipeningDynamics:
-    """Run RipeningDynamics to ``t_end`` writing ``out``; Ctrl-C stops cleanly (the file stays resumable).
+    """Run viscous ripening to ``t_end`` (or for ``duration``) writing ``out``; Ctrl-C stops cleanly.
 
+    The clock continues from the starting foam's ``info['time']``: ``t_end``
+    is absolute simulated time, ``duration`` counts from the start, and an
+    end at or before the start raises ValueError before anything is written.
     With ``resume=True`` and an existing ``out`` the run continues from its
-    last good frame.
+    last good frame; ``overrides`` (e.g. ``{"xi": 0.5, "integrator": "rk4"}``,
+    see :data:`RESUME_OVERRIDES`) change its parameters from there on, and
+    each later frame records them. A resumed run already at ``t_end`` is left
+    as it is.
     """
     out = Path(out)
     if resume and out.exists() and count_frames(out) > 0:
-        dyn = resume_ripening(out, logfile=logfile)
+        last = read(out, -1)
+        t0 = float(last.info.get("time", 0.0))
+        if t_end is not None and duration is None and abs(t_end - t0) <= 1e-9 * max(1.0, abs(t0)):
+            print(f"{out} already reaches t = {t0:g}: nothing to do (--t-end later, or --duration, to go on)")
+            dyn = resume_ripening(out, logfile=None)
+            dyn.close()
+            return dyn
+        t_end = resolve_end(t0, t_end, duration, where=f"the last frame of {out}")
+        dyn = _resumed(out, dict(overrides or {}), logfile, stability)
     else:
         if atoms is None:
             raise ValueError("no starting foam: pass atoms, or resume=True with an existing trajectory")
+        t0 = float(atoms.info.get("time", 0.0))
+        t_end = resolve_end(t0, t_end, duration)
         if atoms.calc is None:
             atoms.calc = BubbleCalculator()
+        if dyn_kwargs.get("integrator", "euler") != "implicit":
+            dyn_kwargs["stability"] = stability
         dyn = make_ripening(atoms, xi=xi, trajectory=out, logfile=logfile, **dyn_kwargs)
     t0 = dyn.get_time()
-    bar = progress_bar(t_end, f"ripen xi={dyn.xi:g} {dyn.integrator}", progress)
-    bar.update(t0)
+    bar = progress_bar(t_end, f"ripen xi={dyn.xi:g} {dyn.integrator}", progress, initial=t0)
     wall0, steps0 = time.perf_counter(), dyn.nsteps
     try:
         with DeferredInterrupt() as interrupt:
@@ -113,7 +258,10 @@ def ripen(
     bar.close()
     dyn.close()
     if dyn.stop_reason:
-        print(f"run ended at t={dyn.get_time():.4g}: {dyn.stop_reason}")
+        print(
+            f"run ended at t={dyn.get_time():.4g} before t_end={t_end:g}: {dyn.stop_reason} "
+            f"({STOP_MEANING.get(dyn.stop_reason, '')})"
+        )
     return dyn
 
 
