@@ -415,7 +415,11 @@ def cmd_analyse(args) -> int:
     from .workflows import analyse
 
     res = analyse(
-        args.trajectories, args.output, t_min=args.t_min, path_step=args.path_step, figures=not args.no_figures
+        args.trajectories,
+        args.output,
+        t_min="auto" if args.t_min is None else args.t_min,
+        path_step=args.path_step,
+        figures=not args.no_figures,
     )
     summary = {
         k: res[k]
@@ -589,7 +593,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("analyse", aliases=["analyze"], help="MSDs, G*, path fractal dimension, drops, structure")
     p.add_argument("trajectories", nargs="+", help="one .traj per seed")
-    p.add_argument("--t-min", type=float, default=180.0, help="start of the analysis window (default 180)")
+    p.add_argument(
+        "--t-min",
+        type=float,
+        default=None,
+        help="start of the analysis window (default: the paper's 180 for runs lasting to t >= 360, "
+        "else the second half of the shortest run)",
+    )
     p.add_argument("--path-step", type=int, default=1, help="use every k-th frame in the path analysis")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("-o", "--output", default="analysis")

@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -279,18 +281,42 @@ def quasistatic(atoms: Atoms, out: str | os.PathLike, t_end: float, dt: float = 
     return qr
 
 
+def _warn(results: dict, message: str) -> None:
+    """A warning on screen (one line, stderr) and in results.json: never only in the file."""
+    results.setdefault("warnings", []).append(message)
+    print(f"warning: {message}", file=sys.stderr)
+
+
+def _fit(results: dict, msd, key: str, name: str) -> None:
+    """The SI power-law fit of ``msd`` into ``results[key]``, or a warning saying why there is none."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            f = msd.fit()
+        except ValueError as exc:
+            _warn(results, f"no {name} exponent: {exc}")
+            return
+    for w in caught:
+        _warn(results, str(w.message))
+    results[key] = {name: f.exponent, "r2": f.r2, "range": f.xrange, "accepted": f.accepted}
+
+
 def analyse(
     paths,
     outdir: str | os.PathLike,
-    t_min: float | None = 180.0,
+    t_min: float | str | None = "auto",
     path_step: int = 1,
     figures: bool = True,
 ) -> dict:
     """Strain/stress MSDs, microrheology, path fractal dimension, energy drops and structure of one or more runs.
 
     Writes ``results.json`` (numbers: exponents, D_f, beta, drop statistics)
-    and, with ``figures``, ``analysis.png``. ``t_min`` falls back to the
-    first half of the run when the runs are shorter than it.
+    and, with ``figures``, ``analysis.png``. ``t_min="auto"`` is the paper's
+    t > 180 for runs lasting to t >= 360 and the second half of shorter runs;
+    a ``t_min`` at or past the end of the runs falls back to the same. Every
+    reason a number is missing (a window too short for the statistics cut,
+    a fit below R^2 = 0.99) is printed on screen, kept in
+    ``results['warnings']`` and written on the empty figure panels.
     """
     from .analysis import (
         Coordination,
@@ -300,6 +326,7 @@ def analyse(
         StrainMSD,
         StressMSD,
         mason_modulus,
+        resolve_t_min,
         rheology_exponent,
         slope_at,
     )
@@ -310,36 +337,48 @@ def analyse(
         paths = [paths]
     runs = [FoamTrajectory.load(p) for p in paths]
     t_last = min(r.times[-1] for r in runs)
-    if t_min is not None and t_min >= t_last:
-        t_min = 0.5 * t_last
-    results: dict = {"runs": [str(p) for p in paths], "t_min": t_min, "t_end": float(t_last)}
+    results: dict = {"runs": [str(p) for p in paths], "t_end": float(t_last)}
+    if t_min not in (None, "auto") and t_min >= t_last:
+        _warn(results, f"--t-min {t_min:g} is at or past the end of the runs (t = {t_last:g}): using t_min = auto")
+        t_min = "auto"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        t_min = resolve_t_min(t_min, runs, "analyse")
+    for w in caught:
+        _warn(results, str(w.message))
+    results["t_min"] = t_min
     strain = StrainMSD(runs, t_min=t_min).run()
     results["strain_msd"] = {"lagtimes": strain.results.lagtimes.tolist(), "msd": strain.results.msd.tolist()}
     have_stress = all(r.stresses is not None for r in runs)
     stress = StressMSD(runs, t_min=t_min).run() if have_stress else None
-    if len(strain.results.lagtimes) >= 3:
-        f = strain.fit()
-        results["strain_exponent"] = {"a": f.exponent, "r2": f.r2, "range": f.xrange}
+    enough = len(strain.results.lagtimes) >= 3
+    if enough:
+        _fit(results, strain, "strain_exponent", "a")
+    else:
+        _warn(
+            results,
+            f"the window t >= {t_min:g} holds too few frames for the statistics cut (tau_max = "
+            f"{strain.results.tau_max:g}, {len(strain.results.lagtimes)} lag(s)): no power-law fits; run longer, "
+            "write frames more often (--frame-dt) or lower --t-min",
+        )
+    if not have_stress:
+        _warn(results, "the frames carry no per-bubble stresses: no stress MSD (write frames with 'stresses')")
     if stress is not None:
         results["stress_msd"] = {"lagtimes": stress.results.lagtimes.tolist(), "msd": stress.results.msd.tolist()}
         if len(stress.results.lagtimes) >= 3:
-            f = stress.fit()
-            results["stress_exponent"] = {"b": f.exponent, "r2": f.r2, "range": f.xrange}
+            _fit(results, stress, "stress_exponent", "b")
         if "strain_exponent" in results and "stress_exponent" in results:
             results["beta"] = rheology_exponent(results["strain_exponent"]["a"], results["stress_exponent"]["b"])
-        if len(strain.results.lagtimes) >= 3:
+        if enough:
             omega, G = mason_modulus(strain.results.lagtimes, strain.results.msd, stress.results.msd)
             results["modulus"] = {"omega": omega.tolist(), "G_abs": G.tolist()}
             if omega.min() <= 0.02 <= omega.max():
                 results["G_slope_at_0.02"] = slope_at(omega, G, 0.02)
-    if len(strain.results.lagtimes) < 3:
-        results.setdefault("warnings", []).append(
-            f"the window holds too few frames for the statistics cut (tau_max = {strain.results.tau_max:g}): "
-            "no power-law fits; run longer or write frames more often (--frame-dt)"
-        )
     path = PathMSD(runs, t_min=t_min).run(step=path_step)
     results["fractal_dimension"] = path.results.fractal_dimension
     results["path"] = {"ds": path.results.ds.tolist(), "dR2": path.results.dR2.tolist()}
+    if path.results.fractal_dimension is None:
+        _warn(results, f"no fractal dimension: fewer than two well-filled Delta s bins in t >= {t_min:g}")
     drops = EnergyDrops(runs, delta_t=1.0, t_min=t_min).run()
     results["energy_drops"] = {
         "classification": drops.results.classification,
@@ -352,11 +391,27 @@ def analyse(
     results["mean_energy_per_bubble"] = float(np.nanmean(np.concatenate([r.energy / r.n_bubbles for r in runs])))
     (outdir / "results.json").write_text(json.dumps(results, indent=1, default=float))
     if figures:
-        report_figure(runs, strain, stress, path, drops, coord, outdir / "analysis.png")
+        report_figure(runs, strain, stress, path, drops, coord, outdir / "analysis.png", notes=results.get("warnings"))
     return results
 
 
-def report_figure(runs, strain, stress, path, drops, coord, filename) -> None:
+def _note(ax, text: str) -> None:
+    """Say on an empty panel why it is empty."""
+    import textwrap
+
+    ax.text(
+        0.5,
+        0.5,
+        "\n".join(textwrap.wrap(text, 38)),
+        transform=ax.transAxes,
+        ha="center",
+        va="center",
+        fontsize=8,
+        color="0.3",
+    )
+
+
+def report_figure(runs, strain, stress, path, drops, coord, filename, notes=None) -> None:
     """The analysis at a glance: energy, MSDs, modulus, path geometry, drops, structure, a snapshot."""
     import matplotlib
 
@@ -367,6 +422,7 @@ def report_figure(runs, strain, stress, path, drops, coord, filename) -> None:
     from .analysis.plotting import plain_log_ticks
     from .plotting import snapshot
 
+    short = next((n for n in (notes or []) if "statistics cut" in n or "power-law fit needs" in n), None)
     fig, axes = plt.subplots(2, 4, figsize=(17, 8))
     ax = axes[0, 0]
     for k, r in enumerate(runs):
@@ -375,19 +431,31 @@ def report_figure(runs, strain, stress, path, drops, coord, filename) -> None:
     ax.set_title("energy per bubble", fontsize=10)
     strain.plot(ax=axes[0, 1], color="C0")
     axes[0, 1].set_title(f"strain MSD (tau <= tau_max = {strain.results.tau_max:g})", fontsize=10)
+    if short and len(strain.results.lagtimes) < 3:
+        _note(axes[0, 1], short)
     if stress is not None:
         stress.plot(ax=axes[0, 2], color="C3")
-        axes[0, 2].set_title("stress MSD (off-diagonal, pooled)", fontsize=10)
+        if short and len(stress.results.lagtimes) < 3:
+            _note(axes[0, 2], short)
+    else:
+        _note(axes[0, 2], "no per-bubble stresses in the frames (write frames with 'stresses')")
+    axes[0, 2].set_title("stress MSD (off-diagonal, pooled)", fontsize=10)
     ax = axes[0, 3]
     if stress is not None and len(strain.results.lagtimes) > 2 and len(stress.results.lagtimes) > 2:
         omega, G = mason_modulus(strain.results.lagtimes, strain.results.msd, stress.results.msd)
         ax.loglog(omega, G, "-", color="k")
         ax.set(xlabel=r"$\omega$", ylabel=r"$|G^*(\omega)|$")
+    else:
+        _note(ax, short or "no modulus: it needs both MSDs")
     ax.set_title("microrheology (Mason)", fontsize=10)
     ax = axes[1, 0]
     path.plot(ax=ax)
     df = path.results.fractal_dimension
-    ax.set_title(f"configuration path, $D_f$ = {df:.2f}" if df else "configuration path", fontsize=10)
+    if df:
+        ax.set_title(f"configuration path: slope {2 / df:.2f}, $D_f$ = 2/slope = {df:.2f}", fontsize=10)
+    else:
+        ax.set_title("configuration path", fontsize=10)
+        _note(ax, "no fractal dimension: too few well-filled Delta s bins; run longer")
     ax = axes[1, 1]
     drops.plot(ax=ax)
     ax.set_title(
@@ -412,6 +480,23 @@ def report_figure(runs, strain, stress, path, drops, coord, filename) -> None:
     fig.tight_layout()
     fig.savefig(filename, dpi=110)
     plt.close(fig)
+
+
+# The paper's exponents hold in the low-viscosity and quasistatic limit (main text, Fig. MSDs); at larger
+# xi the MSDs are ballistic over a growing range of short lags, so a short run measures something else.
+PAPER_LOW_XI = 1e-3
+PAPER_VALUES = {"a": 1.36, "b": 0.88, "D_f": 1.46}
+
+
+def paper_comparison(name: str, value: float, xi: float) -> str:
+    """One line: our value, and the paper's only where the paper reports one for this xi."""
+    ref = PAPER_VALUES[name]
+    if xi <= PAPER_LOW_XI:
+        return f"{name} = {value:.3f} (paper, low xi / quasistatic: {ref})"
+    return (
+        f"{name} = {value:.3f} at xi = {xi:g} (the paper's {ref} is for xi <= {PAPER_LOW_XI:g} and the quasistatic "
+        "limit; at larger xi short lags are ballistic, so no paper value applies to this run)"
+    )
 
 
 def demo(
@@ -441,18 +526,22 @@ def demo(
         print(
             f"  relaxed in {res.steps} FIRE steps ({res.wall_s:.1f} s): U/N = {res.energy_per_bubble:.3e}, <z> = {res.mean_z:.2f}"
         )
-    ripen(atoms, run, xi=xi, t_end=t_end, resume=dyn_resume, progress=progress, frame_dt=frame_dt)
+    dyn = ripen(atoms, run, xi=xi, t_end=t_end, resume=dyn_resume, progress=progress, frame_dt=frame_dt)
     print("analysing ...")
-    # a laptop-sized run reaches dynamical scaling earlier than the paper's t > 180 for N = 1000
-    results = analyse(run, outdir, t_min=min(t_min, 0.5 * t_end))
+    # a laptop-sized run reaches dynamical scaling earlier than the paper's t > 180 for N = 1000, and it
+    # ends (two bubbles touching through two periodic images) before t_end: analyse at least its second half
+    t_last = dyn.get_time()
+    results = analyse(run, outdir, t_min=min(t_min, 0.5 * t_last))
     print(
         json.dumps(
             {k: results[k] for k in ("fractal_dimension", "energy_drops", "mean_z") if k in results}, default=float
         )
     )
     if "strain_exponent" in results:
-        print(f"strain MSD exponent a = {results['strain_exponent']['a']:.3f} (paper, low xi: 1.36)")
+        print("strain MSD exponent " + paper_comparison("a", results["strain_exponent"]["a"], xi))
     if "stress_exponent" in results:
-        print(f"stress MSD exponent b = {results['stress_exponent']['b']:.3f} (paper, low xi: 0.88)")
+        print("stress MSD exponent " + paper_comparison("b", results["stress_exponent"]["b"], xi))
+    if results.get("fractal_dimension"):
+        print("path fractal dimension " + paper_comparison("D_f", results["fractal_dimension"], xi))
     print(f"figures and numbers in {outdir}/ (analysis.png, results.json)")
     return results

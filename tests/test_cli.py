@@ -127,6 +127,7 @@ def test_ctrl_c_stops_cleanly_and_the_run_resumes(tmp_path):
     assert "--resume" in out
     n = fio.count_frames(traj)
     assert n >= 3
-    assert main(["ripen", "--resume", str(traj), "--t-end", "3", "--no-progress"]) == 0
+    t_stop = fio.read(traj).info["time"]
+    assert main(["ripen", "--resume", str(traj), "--duration", "1", "--no-progress"]) == 0
     frames = fio.read(traj, ":")
-    assert frames[-1].info["time"] == pytest.approx(max(3.0, frames[n - 1].info["time"]))
+    assert frames[-1].info["time"] == pytest.approx(t_stop + 1.0)

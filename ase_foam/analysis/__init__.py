@@ -1,4 +1,9 @@
-"""Trajectory analysis in the MDAnalysis style: each analysis a small class, ``.run()`` then ``.results``.
+"""Trajectory analysis as MDAnalysis analyses: each an ``AnalysisBase``, ``.run()`` then ``.results``.
+
+Every class takes a foam .traj / extended XYZ path, a list of Atoms, a
+:class:`FoamTrajectory`, an MDAnalysis Universe or AtomGroup, or a list of
+these (one per seed), and ``run(start, stop, step, frames=..., verbose=...)``
+selects frames as :class:`MDAnalysis.analysis.base.AnalysisBase` does.
 
 - :class:`FoamTrajectory`: a foam .traj as arrays aligned by bubble id (+ MDAnalysis Universe)
 - :class:`StrainMSD`, :class:`StressMSD`, :class:`BubbleMSD`: MSDs of the reduced ensemble
@@ -8,6 +13,7 @@
 - :class:`Coordination`: coordination, rattlers and radius statistics per frame
 """
 
+from .base import DYNAMICAL_SCALING_T, FoamAnalysisBase, resolve_t_min
 from .intermittency import EnergyDrops, log_histogram, mean_energy_at, relative_changes
 from .landscape import energy_and_inherent_structures, minima_statistics
 from .msd import BubbleMSD, StrainMSD, StressMSD, statistics_cut
@@ -28,7 +34,9 @@ from .universe import FoamTrajectory, as_runs
 __all__ = [
     "BubbleMSD",
     "Coordination",
+    "DYNAMICAL_SCALING_T",
     "EnergyDrops",
+    "FoamAnalysisBase",
     "FoamTrajectory",
     "PathMSD",
     "PowerLawFit",
@@ -49,6 +57,7 @@ __all__ = [
     "minima_statistics",
     "radius_distribution",
     "relative_changes",
+    "resolve_t_min",
     "rheology_exponent",
     "slope_at",
     "statistics_cut",

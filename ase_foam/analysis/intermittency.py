@@ -20,9 +20,10 @@ kurtosis of a Laplace distribution, already far from Gaussian), else
 from __future__ import annotations
 
 import numpy as np
-from MDAnalysis.analysis.base import Results
+from MDAnalysis.analysis.base import AnalysisBase, Results
 from scipy.stats import kurtosis
 
+from .base import FoamAnalysisBase, _FrameCounter
 from .universe import as_runs
 
 
@@ -34,14 +35,15 @@ def relative_changes(energy: np.ndarray, lag: int = 1) -> np.ndarray:
     return x[np.isfinite(x)]
 
 
-class EnergyDrops:
+class EnergyDrops(FoamAnalysisBase):
     """Relative energy drops Delta U(Delta t)/U(t) of one or more runs.
 
     Parameters
     ----------
     trajectory
-        Path(s), Atoms list(s), FoamTrajectory objects, or plain energy
-        arrays (with ``frame_dt``).
+        Path(s), Atoms list(s), FoamTrajectory objects, MDAnalysis Universes
+        with an energy (none have one unless built from foam frames), or plain
+        energy arrays (with ``frame_dt``).
     delta_t : float
         The interval Delta t of the drops (a multiple of the frame spacing).
     t_min, t_max : float or None
@@ -57,25 +59,46 @@ class EnergyDrops:
         frame_dt: float = 1.0,
         tail: float = 1e-2,
         kurtosis_threshold: float = 3.0,
+        verbose: bool = False,
     ):
+        self.t_min, self.t_max = t_min, t_max
         if isinstance(trajectory, np.ndarray) or (
             isinstance(trajectory, list) and trajectory and isinstance(trajectory[0], np.ndarray)
         ):
             series = [trajectory] if isinstance(trajectory, np.ndarray) else trajectory
-            self._series = [(np.asarray(u, dtype=float), frame_dt) for u in series]
+            self._arrays = [(np.asarray(u, dtype=float), frame_dt) for u in series]
+            self.runs = None
+            AnalysisBase.__init__(self, _FrameCounter.reader(max(len(u) for u, _ in self._arrays)), verbose=verbose)
+            self.results = Results()
         else:
-            runs = [r.window(t_min, t_max) for r in as_runs(trajectory)]
-            self._series = [(r.energy, r.frame_dt) for r in runs]
+            self._arrays = None
+            super().__init__(trajectory, verbose=verbose)
         self.delta_t = delta_t
         self.tail = tail
         self.kurtosis_threshold = kurtosis_threshold
-        self.results = Results()
 
-    def run(self, start: int | None = None, stop: int | None = None, step: int | None = None) -> EnergyDrops:
+    def _conclude(self) -> None:
+        if self._arrays is None:
+            super()._conclude()
+            return
+        idx = np.asarray(self.frames, dtype=np.int64)
+        self._drops([(u[idx[idx < len(u)]], dt) for u, dt in self._arrays])
+
+    def _analyse(self, runs) -> None:
+        windows = [r.window(self.t_min, self.t_max) for r in runs]
+        for k, w in enumerate(windows):
+            if np.isnan(w.energy).all():
+                raise ValueError(
+                    f"run {k} ({w.source or 'frames'}) has no energies: an MDAnalysis Universe or frames written "
+                    "without calculator results carry none. Analyse the foam .traj, which stores the energy"
+                )
+        self._drops([(w.energy, w.frame_dt) for w in windows])
+
+    def _drops(self, series) -> None:
         xs = []
-        for u, dt in self._series:
+        for u, dt in series:
             lag = max(int(round(self.delta_t / dt)), 1)
-            xs.append(relative_changes(u[slice(start, stop, step)], lag))
+            xs.append(relative_changes(u, lag))
         x = np.concatenate(xs) if xs else np.zeros(0)
         drops = -x[x < 0]
         self.results.changes = x
@@ -92,7 +115,6 @@ class EnergyDrops:
         centres, density = log_histogram(drops)
         self.results.bins = centres
         self.results.density = density
-        return self
 
     def plot(self, ax=None, **kwargs):
         from .plotting import plot_drops

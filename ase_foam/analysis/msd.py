@@ -34,9 +34,10 @@ import warnings
 import numpy as np
 from MDAnalysis.analysis.base import Results
 
-from .universe import FoamTrajectory, as_runs
+from .base import AUTO, DYNAMICAL_SCALING_T, FoamAnalysisBase, resolve_t_min
+from .universe import FoamTrajectory
 
-DYNAMICAL_SCALING_T = 180.0
+__all__ = ["DYNAMICAL_SCALING_T", "BubbleMSD", "StrainMSD", "StressMSD", "statistics_cut"]
 
 
 def statistics_cut(n_frames: int, min_samples: int = 100, factor: int = 3) -> int:
@@ -69,41 +70,31 @@ def _einstein(u, msd_type: str, data: np.ndarray):
     return m.results
 
 
-class _EnsembleMSD:
+class _EnsembleMSD(FoamAnalysisBase):
     """Shared machinery: windowing, reduced ensemble, per-run EinsteinMSD, cut, seed average."""
 
     def __init__(
         self,
         trajectory,
-        t_min: float | None = DYNAMICAL_SCALING_T,
+        t_min: float | str | None = AUTO,
         t_max: float | None = None,
         rattlers: str = "mean",
         min_samples: int = 100,
         columns: list[np.ndarray] | None = None,
+        verbose: bool = False,
     ):
-        self.runs = as_runs(trajectory)
+        super().__init__(trajectory, verbose=verbose)
         self.t_min, self.t_max = t_min, t_max
         self.rattlers = rattlers
         self.min_samples = min_samples
         self._columns = columns
-        self.results = Results()
-
-    def _windows(self, start, stop, step) -> list[FoamTrajectory]:
-        out = []
-        for r in self.runs:
-            w = r.window(self.t_min, self.t_max)
-            if start is not None or stop is not None or (step not in (None, 1)):
-                idx = np.arange(w.n_frames)[slice(start, stop, step)]
-                w = w.window(w.times[idx[0]], w.times[idx[-1]], step or 1)
-            out.append(w)
-        return out
 
     def _series(self, w: FoamTrajectory, columns: np.ndarray):
         raise NotImplementedError
 
-    def run(self, start: int | None = None, stop: int | None = None, step: int | None = None):
-        """Compute the MSD of every run and their average; frames sliced as in MDAnalysis."""
-        windows = self._windows(start, stop, step)
+    def _analyse(self, runs: list[FoamTrajectory]) -> None:
+        t_min = resolve_t_min(self.t_min, runs, type(self).__name__)
+        windows = [r.window(t_min, self.t_max) for r in runs]
         dts = [w.frame_dt for w in windows]
         if not np.allclose(dts, dts[0], rtol=1e-6):
             raise ValueError(f"runs have different frame spacings {dts}; resample them to a common one")
@@ -122,6 +113,8 @@ class _EnsembleMSD:
         lag_frames = np.arange(n)
         keep = (lag_frames >= 1) & (lag_frames <= cut)
         msd_runs = np.array([m[:n] for m in per_run])
+        self.results.t_min = t_min
+        self.results.n_window_frames = [w.n_frames for w in windows]
         self.results.lagtimes = lag_frames[keep] * dts[0]
         self.results.msd = msd_runs[:, keep].mean(axis=0)
         self.results.msd_runs = msd_runs[:, keep]
@@ -137,7 +130,16 @@ class _EnsembleMSD:
         self.results.mean_radius = [np.nanmean(w.radii[:, c], axis=0) for w, c in zip(windows, columns, strict=True)]
         self.results.uncut_lagtimes = lag_frames[1:n] * dts[0]
         self.results.uncut_msd = msd_runs[:, 1:n].mean(axis=0)
-        return self
+
+    def _too_short(self) -> str:
+        """Why the cut MSD holds too few lags to fit, and what to change (one line)."""
+        r = self.results
+        frames = min(r.get("n_window_frames", [0]) or [0])
+        return (
+            f"{type(self).__name__}: the statistics cut keeps {len(r.lagtimes)} lag(s) (tau_max = {r.tau_max:g}, "
+            f"{frames} frames in the window t >= {r.get('t_min')}), and a power-law fit needs at least two: "
+            f"run longer, write frames more often (frame_dt), or lower t_min"
+        )
 
     def fit(self, decades: float | None = None, window: str | None = None, min_r2: float = 0.99):
         """Power-law fit of the cut MSD, as the SI does it, with its R^2 acceptance.
@@ -156,6 +158,8 @@ class _EnsembleMSD:
         from .rheology import fit_power_law
 
         lag, msd = self.results.lagtimes, self.results.msd
+        if np.count_nonzero((lag > 0) & np.isfinite(msd) & (msd > 0)) < 2:
+            raise ValueError(self._too_short())
         window = "last" if decades is not None else (window or "si")
         if window not in ("si", "last"):
             raise ValueError(f"window={window!r}: choose 'si' or 'last'")
@@ -193,10 +197,14 @@ class StrainMSD(_EnsembleMSD):
     Parameters
     ----------
     trajectory
-        A foam .traj path, a list of paths (one per seed), a list of Atoms, or
-        FoamTrajectory objects.
-    t_min, t_max : float or None
-        Analysis window in simulated time (default t > 180, dynamical scaling).
+        A foam .traj (or extended XYZ) path, a list of paths (one per seed), a
+        list of Atoms, FoamTrajectory objects, or an MDAnalysis Universe /
+        AtomGroup (an AtomGroup restricts the analysis to its bubbles).
+    t_min, t_max : float, "auto" or None
+        Analysis window in simulated time. ``"auto"`` (default): the paper's
+        t > 180 (dynamical scaling) when the runs last to t >= 360, else the
+        second half of the shortest run, with a warning
+        (:func:`ase_foam.analysis.base.resolve_t_min`); None: from the first frame.
     rattlers : {"mean", "always", "keep"}
         Reduced-ensemble rule, see :meth:`FoamTrajectory.reduced_ensemble`.
     min_samples : int
@@ -204,7 +212,9 @@ class StrainMSD(_EnsembleMSD):
 
     Notes
     -----
-    After ``run()``, ``results`` holds ``lagtimes``, ``msd`` (seed average),
+    ``run(start, stop, step, frames=..., verbose=...)`` selects frames as
+    MDAnalysis's AnalysisBase does. After it, ``results`` holds ``t_min`` (as
+    used), ``lagtimes``, ``msd`` (seed average),
     ``msd_runs``, ``msd_sem``, ``tau_max``, ``msds_by_particle`` (per run),
     the ``ids`` and ``mean_radius`` of the reduced bubbles, and ``n_reduced``.
     """
@@ -238,21 +248,68 @@ class StressMSD(_EnsembleMSD):
         return res
 
 
-class BubbleMSD:
+class BubbleMSD(FoamAnalysisBase):
     """Per-bubble amplitudes for the SI figures dr2a and MSDsai.
 
-    From a finished :class:`StrainMSD` (and optionally :class:`StressMSD`):
-    ``msd_times_radius(tau)`` gives, for each reduced bubble, MSD_i(tau) * a_i
-    against its time-averaged radius a_i (a horizontal line would be the
-    homogeneous-continuum 1/a scaling); ``by_tertile()`` splits the bubbles
-    into radius tertiles and averages their MSDs.
+    ``BubbleMSD(trajectory, ...).run()`` computes the strain MSD (and the
+    stress MSD when the frames carry stresses) of every reduced bubble, like
+    any other analysis; ``BubbleMSD(strain, stress)`` wraps finished
+    :class:`StrainMSD` / :class:`StressMSD` objects instead (no ``run``
+    needed). Then ``msd_times_radius(tau)`` gives, for each reduced bubble,
+    MSD_i(tau) * a_i against its time-averaged radius a_i (a horizontal line
+    would be the homogeneous-continuum 1/a scaling), and ``by_tertile()``
+    splits the bubbles into radius tertiles and averages their MSDs.
+
+    After ``run()``, ``results`` holds ``lagtimes``, ``tau_max``, ``ids``
+    and ``mean_radius`` (per run), ``msds_by_particle`` (per run, lags x
+    bubbles) and ``tertiles`` (as :meth:`by_tertile` returns them).
     """
 
-    def __init__(self, strain: StrainMSD, stress: StressMSD | None = None):
-        self.strain = strain
-        self.stress = stress
+    def __init__(
+        self,
+        trajectory,
+        stress: StressMSD | bool | None = None,
+        t_min: float | str | None = AUTO,
+        t_max: float | None = None,
+        rattlers: str = "mean",
+        min_samples: int = 100,
+        verbose: bool = False,
+    ):
+        if isinstance(trajectory, StrainMSD):  # the earlier form: finished analyses
+            self.strain = trajectory
+            self.stress = stress if isinstance(stress, StressMSD) else None
+            self.runs = trajectory.runs
+            self.results = Results()
+            self._fill_results()
+            return
+        super().__init__(trajectory, verbose=verbose)
+        self._want_stress = stress
+        self._options = dict(t_min=t_min, t_max=t_max, rattlers=rattlers, min_samples=min_samples)
+        self.strain = None
+        self.stress = None
+
+    def _analyse(self, runs) -> None:
+        self.strain = StrainMSD(runs, **self._options)
+        self.strain._analyse(self.strain.runs)
+        want = self._want_stress
+        if want is None:
+            want = all(r.stresses is not None for r in runs)
+        if want:
+            # the same bubbles for both, so the tertiles compare like with like
+            self.stress = StressMSD(runs, columns=self.strain.results.columns, **self._options)
+            self.stress._analyse(self.stress.runs)
+        self._fill_results()
+
+    def _fill_results(self) -> None:
+        r = self.strain.results
+        for key in ("t_min", "lagtimes", "tau_max", "ids", "mean_radius", "msds_by_particle", "n_reduced"):
+            if key in r:
+                self.results[key] = r[key]
+        self.results.tertiles = self.by_tertile()
 
     def msd_times_radius(self, tau: float) -> tuple[np.ndarray, np.ndarray]:
+        if self.strain is None:
+            raise ValueError("BubbleMSD has not run yet: call .run() first")
         r = self.strain.results
         k = int(np.argmin(np.abs(r.lagtimes - tau)))
         if abs(r.lagtimes[k] - tau) > 1e-6 * max(tau, 1e-300):
@@ -276,7 +333,11 @@ class BubbleMSD:
             groups = np.clip(np.searchsorted(edges, a, side="right") - 1, 0, 2)
             out[name] = {
                 "lagtimes": r.lagtimes,
-                "msd": [bp[:, groups == g].mean(axis=1) for g in range(3)],
+                # ties in the radii can leave a tertile empty: NaN, not a warning
+                "msd": [
+                    bp[:, groups == g].mean(axis=1) if np.any(groups == g) else np.full(len(r.lagtimes), np.nan)
+                    for g in range(3)
+                ],
                 "radius_edges": edges,
             }
         return out

@@ -29,11 +29,9 @@ O(block x M).
 from __future__ import annotations
 
 import numpy as np
-from MDAnalysis.analysis.base import Results
 
-from .msd import DYNAMICAL_SCALING_T
+from .base import AUTO, FoamAnalysisBase, resolve_t_min
 from .rheology import fit_power_law
-from .universe import as_runs
 
 
 def contour(R: np.ndarray) -> np.ndarray:
@@ -71,16 +69,18 @@ def _binned_pairs(R, s, edges, S=None, block=256):
     return sum_r, sum_s, sum_ds, count
 
 
-class PathMSD:
+class PathMSD(FoamAnalysisBase):
     """Delta R^2 (and Delta sigma^2) versus contour length Delta s over all frame pairs.
 
     Parameters
     ----------
     trajectory
-        Path(s), Atoms list(s) or FoamTrajectory objects (one per seed), or a
-        list of relaxation paths (the RQ model).
-    t_min, t_max : float or None
-        Time window (default t > 180). Use ``t_min=None`` for FIRE paths.
+        Path(s), Atoms list(s), FoamTrajectory objects or MDAnalysis
+        Universes / AtomGroups (one per seed), or a list of relaxation paths
+        (the RQ model).
+    t_min, t_max : float, "auto" or None
+        Time window (default "auto": t > 180 for runs lasting to t >= 360,
+        else the second half of the shortest run). Use ``t_min=None`` for FIRE paths.
     rattlers : str
         Reduced-ensemble rule (see FoamTrajectory.reduced_ensemble).
     stress : bool or None
@@ -102,7 +102,7 @@ class PathMSD:
     def __init__(
         self,
         trajectory,
-        t_min: float | None = DYNAMICAL_SCALING_T,
+        t_min: float | str | None = AUTO,
         t_max: float | None = None,
         rattlers: str = "mean",
         stress: bool | None = None,
@@ -110,8 +110,9 @@ class PathMSD:
         min_count: int = 4,
         drop_above: float | None = None,
         block: int = 256,
+        verbose: bool = False,
     ):
-        self.runs = as_runs(trajectory)
+        super().__init__(trajectory, verbose=verbose)
         self.t_min, self.t_max = t_min, t_max
         self.rattlers = rattlers
         self.stress = stress
@@ -119,11 +120,10 @@ class PathMSD:
         self.min_count = min_count
         self.drop_above = drop_above
         self.block = block
-        self.results = Results()
 
-    def _prepare_run(self, r, start, stop, step):
-        w = r.window(self.t_min, self.t_max)
-        idx = np.arange(w.n_frames)[slice(start, stop, step)]
+    def _prepare_run(self, r, t_min):
+        w = r.window(t_min, self.t_max)
+        idx = np.arange(w.n_frames)
         if self.drop_above is not None:
             u_final = w.energy[-1]
             if u_final > 0:
@@ -141,8 +141,10 @@ class PathMSD:
             S = (S - S[0]) / np.sqrt(S.shape[1])  # so that |dS|^2 is the per-component mean
         return w, idx, R, S
 
-    def run(self, start: int | None = None, stop: int | None = None, step: int | None = None) -> PathMSD:
-        prepared = [self._prepare_run(r, start, stop, step) for r in self.runs]
+    def _analyse(self, runs) -> None:
+        t_min = resolve_t_min(self.t_min, runs, "PathMSD")
+        self.results.t_min = t_min
+        prepared = [self._prepare_run(r, t_min) for r in runs]
         contours = [contour(R) for _, _, R, _ in prepared]
         smin = min(np.min(np.diff(s)[np.diff(s) > 0]) for s in contours)
         smax = max(s[-1] for s in contours)
@@ -189,7 +191,6 @@ class PathMSD:
                 self.results.fractal_dimension = 2.0 / fit.exponent
             except ValueError:
                 pass
-        return self
 
     def fit(self, decades: float = 1.0, stress: bool = False, xmin: float | None = None, xmax: float | None = None):
         """Power-law fit of the last ``decades`` (or of [xmin, xmax]) of Delta R^2 (or Delta sigma^2) versus Delta s."""

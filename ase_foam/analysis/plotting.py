@@ -33,17 +33,28 @@ def plain_log_ticks(ax) -> None:
             mantissa = round(x / 10 ** np.floor(np.log10(x)), 6)
             return label if mantissa in (1.0, 2.0, 3.0, 5.0) else ""
 
-    for axis, scale in ((ax.xaxis, ax.get_xscale()), (ax.yaxis, ax.get_yscale())):
+    for axis, scale, lims in ((ax.xaxis, ax.get_xscale(), ax.get_xlim()), (ax.yaxis, ax.get_yscale(), ax.get_ylim())):
         if scale == "log":
-            axis.set_minor_formatter(_Plain(labelOnlyBase=False, minor_thresholds=(1, 0.4)))
+            lo, hi = sorted(lims)
+            # matplotlib stops labelling minor ticks past one decade; a span of 1-3 decades can then hold a
+            # single labelled power of ten: label minor ticks there too, so every log axis reads
+            decades = np.floor(np.log10(hi)) - np.ceil(np.log10(lo)) + 1 if lo > 0 and np.isfinite(hi / lo) else 2
+            subset = 3.0 if decades < 2 else 1.0
+            axis.set_minor_formatter(_Plain(labelOnlyBase=False, minor_thresholds=(subset, 0.4)))
 
 
-def eye_guide(ax, fit, label: str | None = None, color="k", offset: float = 1.6, **kwargs):
-    """Draw a fitted power law over its fitted range, shifted up by ``offset`` for legibility."""
+def eye_guide(ax, fit, label: str | None = None, color="k", offset: float = 1.6, text: str | None = None, **kwargs):
+    """Draw a fitted power law over its fitted range, shifted up by ``offset`` for legibility.
+
+    The guide is annotated with ``text`` (default: "slope 1.36"), so a panel
+    whose title quotes a derived number (D_f = 2 / slope) does not show two
+    different numbers without saying which is which.
+    """
     x = np.logspace(np.log10(fit.xrange[0]), np.log10(fit.xrange[1]), 20)
     ax.plot(x, offset * fit(x), ls="--", color=color, lw=1.0, label=label, **kwargs)
     xm = np.sqrt(fit.xrange[0] * fit.xrange[1])
-    ax.annotate(f"{fit.exponent:.2f}", (xm, offset * 1.3 * fit(xm)), fontsize=8, color=color, ha="center")
+    note = text if text is not None else f"slope {fit.exponent:.2f}"
+    ax.annotate(note, (xm, offset * 1.3 * fit(xm)), fontsize=8, color=color, ha="center")
 
 
 def plot_msd(msd, ax=None, fit: bool = True, label: str | None = None, color=None, stress: bool | None = None):
@@ -76,7 +87,8 @@ def plot_path(path, ax=None, stress: bool = False, fit: bool = True, label: str 
     if fit and len(r.ds) > 3:
         try:
             f = path.fit(stress=stress)
-            eye_guide(ax, f, color=line.get_color())
+            text = f"slope {f.exponent:.2f}" + ("" if stress else f", $D_f$ = 2/slope = {2 / f.exponent:.2f}")
+            eye_guide(ax, f, color=line.get_color(), text=text)
         except ValueError:
             pass
     ax.set_xlabel(r"contour length $\Delta s$")

@@ -12,12 +12,13 @@
 from __future__ import annotations
 
 import numpy as np
-from MDAnalysis.analysis.base import AnalysisBase, Results
+from MDAnalysis.analysis.base import AnalysisBase
 
 from ..geometry import make_box
 from ..kernels import count_contacts
 from ..neighbors import build_half_list
-from .universe import FoamTrajectory, as_runs
+from .base import FoamAnalysisBase
+from .universe import FoamTrajectory
 
 
 def frame_coordination(positions: np.ndarray, radii: np.ndarray, cell: np.ndarray, dim: int) -> np.ndarray:
@@ -82,25 +83,23 @@ class _FrameSeries(FoamFrameAnalysis):
         self.results.n_bubbles[k] = live.sum()
 
 
-class Coordination:
+class Coordination(FoamAnalysisBase):
     """Coordination and radius statistics per frame, for one run or an ensemble of seeds.
 
-    After :meth:`run`, ``results`` holds, per run (lists over runs): ``time``,
-    ``mean_z``, ``z_minus_zc`` (<z> - 2d), ``rattler_fraction``,
-    ``mean_radius``, ``a2`` (<a>^2), ``polydispersity`` (std(a)/<a>),
-    ``n_bubbles``, and ``z_autocorrelation`` with its ``lags`` (time).
+    Takes what every analysis takes (paths, Atoms lists, FoamTrajectory,
+    MDAnalysis Universe or AtomGroup). After :meth:`run`, ``results`` holds,
+    per run (lists over runs): ``time``, ``mean_z``, ``z_minus_zc``
+    (<z> - 2d), ``rattler_fraction``, ``mean_radius``, ``a2`` (<a>^2),
+    ``polydispersity`` (std(a)/<a>), ``n_bubbles``, and
+    ``z_autocorrelation`` with its ``lags`` (time).
     """
 
-    def __init__(self, trajectory):
-        self.runs = as_runs(trajectory)
-        self.results = Results()
-
-    def run(self, start: int | None = None, stop: int | None = None, step: int | None = None) -> Coordination:
+    def _analyse(self, runs) -> None:
         keys = ("time", "mean_z", "z_minus_zc", "rattler_fraction", "mean_radius", "a2", "polydispersity", "n_bubbles")
         for key in keys + ("z_autocorrelation", "lags"):
             self.results[key] = []
-        for r in self.runs:
-            series = _FrameSeries(r).run(start, stop, step).results
+        for r in runs:
+            series = _FrameSeries(r).run().results
             for key in keys:
                 if key == "z_minus_zc":
                     self.results[key].append(series.mean_z - 2 * r.dim)
@@ -109,7 +108,6 @@ class Coordination:
             self.results.z_autocorrelation.append(autocorrelation(series.mean_z))
             dt = np.diff(series.time).mean() if len(series.time) > 1 else 1.0
             self.results.lags.append(np.arange(len(series.time)) * dt)
-        return self
 
 
 def radius_distribution(run: FoamTrajectory, bins: int | np.ndarray = 30, t_min: float | None = None):

@@ -11,13 +11,21 @@ ever seen, NaN-padded where a bubble is not alive, with an ``alive`` mask:
 * ``times``, ``energy`` (total U), ``n_bubbles``, ``cells``.
 
 :meth:`FoamTrajectory.universe` builds an in-memory Universe (MemoryReader,
-unwrapped coordinates, box per frame) for any subset of bubbles, so that
-MDAnalysis's own analyses (EinsteinMSD) run on it.
+unwrapped coordinates, the box of every frame with the file's cell angles)
+for any subset of bubbles, with the radii as MDAnalysis's ``radii``
+topology attribute (static: the radii at the first frame; per-frame radii
+stay in :attr:`FoamTrajectory.radii`) and the persistent bubble ids as
+``ids``, so that MDAnalysis's own analyses (EinsteinMSD) run on it. The
+other way round, :meth:`FoamTrajectory.from_universe` (and every analysis
+of :mod:`ase_foam.analysis`) takes a Universe or an AtomGroup: one built by
+:meth:`FoamTrajectory.universe` maps back to the exact float64 data, any
+other needs ``radii`` on its topology.
 """
 
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -25,7 +33,7 @@ from pathlib import Path
 import numpy as np
 from ase import Atoms
 
-from ..geometry import RADII, box_of
+from ..geometry import box_of, get_radii
 
 TrajectoryLike = "str | os.PathLike | FoamTrajectory | Sequence[Atoms]"
 
@@ -78,9 +86,7 @@ class FoamTrajectory:
             cols = np.array([index[int(i)] for i in tags], dtype=np.int64)
             alive[t, cols] = True
             pos[t, cols] = f.positions
-            if RADII not in f.arrays:
-                raise ValueError(f"frame {t} has no radii: read foam trajectories with ase_foam.io.read")
-            radii[t, cols] = f.arrays[RADII]
+            radii[t, cols] = get_radii(f)  # plain ase.io.read frames too (radii in info)
             times[t] = float(f.info.get("time", t))
             cells[t] = f.cell.array
             if f.calc is not None and "energy" in f.calc.results:
@@ -92,6 +98,12 @@ class FoamTrajectory:
                 energies[t, cols] = np.asarray(f.calc.results["energies"])
             if has_z:
                 coordination[t, cols] = np.asarray(f.info["coordination"])
+        if any(f.info.get("positions_wrapped") for f in frames):
+            warnings.warn(
+                f"{source or 'these frames'}: positions were wrapped into the cell (extxyz written with --wrap); "
+                "displacements and MSDs across the box edges are wrong. Analyse the unwrapped .traj instead",
+                stacklevel=2,
+            )
         return cls(
             times=times,
             ids=all_ids,
@@ -117,7 +129,102 @@ class FoamTrajectory:
             frames = [frames]
         return cls.from_frames(frames, source=str(path))
 
+    @classmethod
+    def from_universe(cls, group) -> FoamTrajectory:
+        """A foam run from an MDAnalysis Universe or AtomGroup.
+
+        A Universe built by :meth:`universe` maps back to its foam's exact
+        (float64, NaN-padded) data, restricted to the atoms of ``group``. Any
+        other Universe needs the ``radii`` topology attribute
+        (``u.add_TopologyAttr('radii', a)``); positions (taken as unwrapped),
+        boxes (lengths and angles) and times come from its trajectory, ids
+        from ``ids``. A flat one (every z equal) is a 2D foam. It has no
+        energies or stresses.
+        """
+        import MDAnalysis as mda
+        from ase.geometry import cellpar_to_cell
+
+        if isinstance(group, mda.Universe):
+            u, atoms = group, group.atoms
+        elif isinstance(group, mda.AtomGroup):
+            u, atoms = group.universe, group
+        else:
+            raise TypeError(f"expected an MDAnalysis Universe or AtomGroup, got {type(group).__name__}")
+        link = getattr(u, "_ase_foam", None)
+        if link is not None:
+            foam, columns = link
+            return foam.subset(columns[atoms.indices])
+        if not hasattr(atoms, "radii"):
+            raise ValueError(
+                "the Universe has no bubble radii: add them as its topology attribute, "
+                "u.add_TopologyAttr('radii', a) (one per atom), or analyse the foam trajectory file itself"
+            )
+        radii = np.asarray(atoms.radii, dtype=np.float64)
+        if not np.all(radii > 0):
+            raise ValueError("the Universe's radii must all be > 0 (MDAnalysis fills missing radii with 0)")
+        T, n = len(u.trajectory), len(atoms)
+        pos = np.empty((T, n, 3))
+        cells = np.empty((T, 3, 3))
+        times = np.empty(T)
+        for k, ts in enumerate(u.trajectory):
+            pos[k] = atoms.positions
+            if ts.dimensions is None:
+                raise ValueError(f"frame {k} of the Universe has no box: a foam needs its periodic cell")
+            cells[k] = cellpar_to_cell(ts.dimensions)
+            times[k] = ts.time
+        dim = 2 if n > 1 and np.all(np.ptp(pos[:, :, 2], axis=1) == 0.0) else 3
+        ids = np.asarray(atoms.ids, dtype=np.int64)
+        return cls(
+            times=times,
+            ids=ids,
+            alive=np.ones((T, n), dtype=bool),
+            positions=pos,
+            radii=np.broadcast_to(radii, (T, n)).copy(),
+            energy=np.full(T, np.nan),
+            cells=cells,
+            dim=dim,
+            source=str(getattr(u, "filename", "") or "MDAnalysis Universe"),
+        )
+
     # ------------------------------------------------------------ helpers
+    def take(self, frames: np.ndarray) -> FoamTrajectory:
+        """The frames with these indices (in order)."""
+        idx = np.asarray(frames, dtype=np.int64)
+
+        def take(a):
+            return None if a is None else a[idx]
+
+        return replace(
+            self,
+            times=self.times[idx],
+            alive=self.alive[idx],
+            positions=self.positions[idx],
+            radii=self.radii[idx],
+            energy=self.energy[idx],
+            cells=self.cells[idx],
+            stresses=take(self.stresses),
+            energies=take(self.energies),
+            coordination=take(self.coordination),
+        )
+
+    def subset(self, columns: np.ndarray) -> FoamTrajectory:
+        """The same frames restricted to the bubble columns ``columns``."""
+        c = np.asarray(columns, dtype=np.int64)
+
+        def cols(a):
+            return None if a is None else a[:, c]
+
+        return replace(
+            self,
+            ids=self.ids[c],
+            alive=self.alive[:, c],
+            positions=self.positions[:, c],
+            radii=self.radii[:, c],
+            stresses=cols(self.stresses),
+            energies=cols(self.energies),
+            coordination=cols(self.coordination),
+        )
+
     @property
     def n_frames(self) -> int:
         return len(self.times)
@@ -219,7 +326,10 @@ class FoamTrajectory:
         Analyses read the aligned arrays of this object at ``ts.frame`` and use
         ``alive``; the placeholder coordinates of vanished bubbles never enter.
         """
-        return self.universe(np.arange(len(self.ids)), coordinates=np.nan_to_num(self.positions))
+        columns = np.arange(len(self.ids))
+        u = self.universe(columns, coordinates=np.nan_to_num(self.positions))
+        u._ase_foam = (self, columns)
+        return u
 
     def universe(self, columns: np.ndarray | None = None, coordinates: np.ndarray | None = None):
         """In-memory MDAnalysis Universe of the bubbles ``columns`` (all bubbles alive throughout by default).
@@ -239,10 +349,18 @@ class FoamTrajectory:
             data = np.concatenate([coordinates, pad], axis=-1)
         if np.isnan(data).any():
             raise ValueError("the selected bubbles are not alive in every frame; select the reduced ensemble")
+        from ase.geometry import cell_to_cellpar
+
         n = data.shape[1]
         u = mda.Universe.empty(n, trajectory=True)
-        lengths = np.linalg.norm(self.cells, axis=2)
-        dims = np.column_stack([lengths, np.full((self.n_frames, 3), 90.0)]).astype(np.float32)
+        # the file's cell angles (a sheared box stays sheared), not a rectangular box of the same lengths
+        dims = np.array([cell_to_cellpar(c) for c in self.cells]).astype(np.float32)
+        radii = self.radii[:, columns]
+        first = np.array([r[np.isfinite(r)][0] if np.isfinite(r).any() else np.nan for r in radii.T])
+        u.add_TopologyAttr("radii", first)  # static in MDAnalysis: the radii at the first frame alive
+        u.add_TopologyAttr("ids", self.ids[columns])
+        if coordinates is None:
+            u._ase_foam = (self, columns)  # lets the analyses map the Universe back to the exact data
         u.load_new(
             np.ascontiguousarray(data, dtype=np.float64),
             format=MemoryReader,
@@ -256,11 +374,16 @@ class FoamTrajectory:
 def as_runs(trajectory) -> list[FoamTrajectory]:
     """Normalise a trajectory argument to a list of runs (seeds).
 
-    Accepts a path, a FoamTrajectory, a list of Atoms (one run), or a list of
-    paths / FoamTrajectory objects (one per seed).
+    Accepts a path (.traj or extended XYZ), a FoamTrajectory, an MDAnalysis
+    Universe or AtomGroup, a list of Atoms (one run), or a list of paths /
+    FoamTrajectory objects / Universes (one per seed).
     """
+    import MDAnalysis as mda
+
     if isinstance(trajectory, FoamTrajectory):
         return [trajectory]
+    if isinstance(trajectory, (mda.Universe, mda.AtomGroup)):
+        return [FoamTrajectory.from_universe(trajectory)]
     if isinstance(trajectory, (str, os.PathLike, Path)):
         return [FoamTrajectory.load(trajectory)]
     items = list(trajectory)
@@ -276,6 +399,8 @@ def as_runs(trajectory) -> list[FoamTrajectory]:
             runs.append(FoamTrajectory.load(x))
         elif isinstance(x, (list, tuple)) and all(isinstance(a, Atoms) for a in x):
             runs.append(FoamTrajectory.from_frames(x))
+        elif isinstance(x, (mda.Universe, mda.AtomGroup)):
+            runs.append(FoamTrajectory.from_universe(x))
         else:
             raise TypeError(f"cannot interpret {type(x).__name__} as a foam trajectory")
     return runs
