@@ -102,7 +102,8 @@ def make_box(cell: np.ndarray, dim: int) -> Box:
         if np.any(np.abs(H[:2, 2]) > 1e-3 * scale) or np.any(np.abs(H[2, :2]) > 1e-3 * scale):
             raise FoamInputError(
                 "a 2D foam needs its first two cell vectors in the xy plane and the "
-                f"third along z; got cell={H.tolist()}"
+                f"third along z; got cell={H.tolist()}. With an ASE cell filter, keep z out of the strain: "
+                "FrechetCellFilter(atoms, mask=[1, 1, 0, 0, 0, 1]) (xx, yy, zz, yz, xz, xy)"
             )
         H[:2, 2] = 0.0
         H[2, :2] = 0.0

@@ -203,7 +203,9 @@ def inherent_structures(
     if progress:
         from tqdm.auto import tqdm
 
-        iterator = tqdm(frames, desc="inherent structures", unit="frame")
+        n_source = len(source) if isinstance(source, list) else count_frames(source)
+        total = len(range(0, n_source, every))  # a generator has no len: give tqdm the count
+        iterator = tqdm(frames, desc="inherent structures", unit="frame", total=total)
     try:
         for k, frame in enumerate(iterator):
             atoms = _snapshot_copy(frame)

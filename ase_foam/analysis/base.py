@@ -51,7 +51,7 @@ def resolve_t_min(t_min: float | str | None, runs: list[FoamTrajectory], who: st
     warnings.warn(
         f"{who}: the run ends at t = {t_last:g}, before 2 x the paper's dynamical-scaling start t = "
         f"{DYNAMICAL_SCALING_T:g}: analysing its second half, t >= {t0:g} (pass t_min= to choose)",
-        stacklevel=3,
+        stacklevel=6,  # the user's run() call: resolve_t_min < _analyse < _conclude < AnalysisBase.run < run
     )
     return t0
 
