@@ -189,6 +189,16 @@ def _resumed(out: Path, overrides: dict, logfile, stability: str):
     return dyn
 
 
+def _check_frames_ahead(t0: float, t_end: float, frame_dt: float) -> None:
+    """Refuse, before any file is opened, a run that would write no frame at all."""
+    k_end = math.floor(t_end / frame_dt + 1e-9)
+    if k_end * frame_dt <= t0 + 1e-9 * frame_dt:
+        raise ValueError(
+            f"the run from t = {t0:g} to {t_end:g} reaches no frame time (frames every {frame_dt:g}): nothing "
+            f"would be written. Run to t = {(math.floor(t0 / frame_dt + 1e-9) + 1) * frame_dt:g} or lower --frame-dt"
+        )
+
+
 def ripen(
     atoms: Atoms | None,
     out: str | os.PathLike,
@@ -223,18 +233,27 @@ def ripen(
             dyn.close()
             return dyn
         t_end = resolve_end(t0, t_end, duration, where=f"the last frame of {out}")
+        stored = (last.info.get("dynamics") or {}).get("frame_dt", 1.0)
+        _check_frames_ahead(t0, t_end, float((overrides or {}).get("frame_dt", stored)))
         dyn = _resumed(out, dict(overrides or {}), logfile, stability)
     else:
         if atoms is None:
             raise ValueError("no starting foam: pass atoms, or resume=True with an existing trajectory")
         t0 = float(atoms.info.get("time", 0.0))
         t_end = resolve_end(t0, t_end, duration)
+        _check_frames_ahead(t0, t_end, float(dyn_kwargs.get("frame_dt", 1.0)))
         if atoms.calc is None:
             atoms.calc = BubbleCalculator()
         if dyn_kwargs.get("integrator", "euler") != "implicit":
             dyn_kwargs["stability"] = stability
         dyn = make_ripening(atoms, xi=xi, trajectory=out, logfile=logfile, **dyn_kwargs)
     t0 = dyn.get_time()
+    k_end = math.floor(t_end / dyn.frame_dt + 1e-9)
+    if abs(t_end - k_end * dyn.frame_dt) > 1e-9 * dyn.frame_dt:
+        print(
+            f"note: t_end = {t_end:g} is not a frame time (frames every {dyn.frame_dt:g}); "
+            f"the last frame written is t = {k_end * dyn.frame_dt:g}"
+        )
     bar = progress_bar(t_end, f"ripen xi={dyn.xi:g} {dyn.integrator}", progress, initial=t0)
     wall0, steps0 = time.perf_counter(), dyn.nsteps
     try:
