@@ -173,7 +173,8 @@ class FoamTrajectory:
             cells[k] = cellpar_to_cell(ts.dimensions)
             times[k] = ts.time
         dim = 2 if n > 1 and np.all(np.ptp(pos[:, :, 2], axis=1) == 0.0) else 3
-        ids = np.asarray(atoms.ids, dtype=np.int64)
+        # MDAnalysis leaves ids out of Universe.empty: then the atom indices are the bubble ids
+        ids = np.asarray(atoms.ids if hasattr(atoms, "ids") else atoms.indices, dtype=np.int64)
         return cls(
             times=times,
             ids=ids,
