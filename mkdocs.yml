@@ -13,6 +13,7 @@ nav:
   - Integrators, speed and accuracy: integrators.md
   - Analysis: analysis.md
   - Command line: cli.md
+  - ASE, MDAnalysis and OVITO: ecosystem.md
   - Figure gallery: gallery.md
   - Studies on Dask: study.md
   - Reliability: reliability.md

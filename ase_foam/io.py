@@ -377,6 +377,8 @@ def read(
         Radii for frames that hold none (trajectories written by ASE's own
         dynamics, which drop the radii; they do not change them either).
 
+    Notes
+    -----
     A torn last frame of a .traj is dropped with a warning. Stored results
     (energy, stress, per-bubble energies and stresses, forces when stored)
     come back as a calculator, so ``get_stress()`` answers without

@@ -513,8 +513,8 @@ def paper_comparison(name: str, value: float, xi: float) -> str:
     if xi <= PAPER_LOW_XI:
         return f"{name} = {value:.3f} (paper, low xi / quasistatic: {ref})"
     return (
-        f"{name} = {value:.3f} at xi = {xi:g} (the paper's {ref} is for xi <= {PAPER_LOW_XI:g} and the quasistatic "
-        "limit; at larger xi short lags are ballistic, so no paper value applies to this run)"
+        f"{name} = {value:.3f} at xi = {xi:g} (the paper's {ref} holds for xi <= {PAPER_LOW_XI:g} and the "
+        "quasistatic limit; no paper value applies at this xi)"
     )
 
 

@@ -98,7 +98,7 @@ def test_inherent_structures_progress_bar_has_a_total(old_run, capsys):
 def test_the_demo_compares_with_the_paper_only_at_matching_xi():
     assert "paper, low xi" in paper_comparison("a", 1.4, 1e-4)
     high = paper_comparison("a", 1.964, 0.01)
-    assert "no paper value applies" in high and "(paper" not in high
+    assert "no paper value applies" in high and "(paper" not in high and "1.36 holds for xi <= 0.001" in high
 
 
 def test_dynamics_log_of_the_cli_ends_with_the_stop_reason(tmp_path, monkeypatch):

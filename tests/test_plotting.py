@@ -55,3 +55,24 @@ def test_ase_visualize_entry_point_draws_radii(tmp_path, monkeypatch):
     atoms = random_foam(80, phi=0.8, dim=2, seed=3)
     view([atoms, atoms], viewer="foam")
     assert (tmp_path / "foam_view.png").stat().st_size > 5000
+
+
+@pytest.mark.parametrize("lo, hi", [(2.3e-4, 6.5e-4), (2e-4, 4e-3)])
+def test_log_axes_of_short_spans_carry_several_labels(lo, hi):
+    """The energy panel of analysis.png spans under a decade of U/N: it must not show a single tick label."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ase_foam.analysis.plotting import plain_log_ticks
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [lo, hi])
+    ax.set_yscale("log")
+    plain_log_ticks(ax)
+    fig.canvas.draw()
+    ticks = ax.get_yticklabels(minor=False) + ax.get_yticklabels(minor=True)
+    shown = [t.get_text() for t in ticks if t.get_text() and lo <= t.get_position()[1] <= hi]
+    plt.close(fig)
+    assert len(shown) >= 3, shown

@@ -24,6 +24,10 @@ def plain_log_ticks(ax) -> None:
     from matplotlib import ticker
 
     class _Plain(ticker.LogFormatterSciNotation):
+        def __init__(self, *args, every: bool = False, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.every = every  # no power of ten in view: label every minor tick
+
         def __call__(self, x, pos=None):
             label = super().__call__(x, pos)
             if not label or x <= 0:
@@ -31,7 +35,7 @@ def plain_log_ticks(ax) -> None:
             if 1e-2 <= x < 1e4:
                 return f"{x:g}"
             mantissa = round(x / 10 ** np.floor(np.log10(x)), 6)
-            return label if mantissa in (1.0, 2.0, 3.0, 5.0) else ""
+            return label if self.every or mantissa in (1.0, 2.0, 3.0, 5.0) else ""
 
     for axis, scale, lims in ((ax.xaxis, ax.get_xscale(), ax.get_xlim()), (ax.yaxis, ax.get_yscale(), ax.get_ylim())):
         if scale == "log":
@@ -39,8 +43,11 @@ def plain_log_ticks(ax) -> None:
             # matplotlib stops labelling minor ticks past one decade; a span of 1-3 decades can then hold a
             # single labelled power of ten: label minor ticks there too, so every log axis reads
             decades = np.floor(np.log10(hi)) - np.ceil(np.log10(lo)) + 1 if lo > 0 and np.isfinite(hi / lo) else 2
-            subset = 3.0 if decades < 2 else 1.0
-            axis.set_minor_formatter(_Plain(labelOnlyBase=False, minor_thresholds=(subset, 0.4)))
+            if decades < 1:  # not a single power of ten in view
+                formatter = _Plain(labelOnlyBase=False, minor_thresholds=(3.0, 3.0), every=True)
+            else:
+                formatter = _Plain(labelOnlyBase=False, minor_thresholds=(3.0 if decades < 2 else 1.0, 0.4))
+            axis.set_minor_formatter(formatter)
 
 
 def eye_guide(ax, fit, label: str | None = None, color="k", offset: float = 1.6, text: str | None = None, **kwargs):
