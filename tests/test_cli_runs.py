@@ -48,7 +48,9 @@ def test_resume_honours_overrides_and_records_them(old_run, capsys):
     assert {p["xi"] for p in params[:7]} == {0.05} and {p["integrator"] for p in params[:7]} == {"euler"}
     assert {p["xi"] for p in params[7:]} == {0.5} and {p["integrator"] for p in params[7:]} == {"rk4"}
     # to another family of integrator, and a plain resume keeps the last settings
-    assert main(["ripen", "--resume", "old.traj", "--integrator", "implicit", "--duration", "0.5", "--no-progress"]) == 0
+    assert (
+        main(["ripen", "--resume", "old.traj", "--integrator", "implicit", "--duration", "0.5", "--no-progress"]) == 0
+    )
     assert fio.read(old_run).info["dynamics"]["type"] == "implicit-ripening"
     assert main(["ripen", "--resume", "old.traj", "--duration", "0.5", "--no-progress"]) == 0
     last = fio.read(old_run)
