@@ -180,9 +180,9 @@ def _add_dynamics_args(p):
     p.add_argument(
         "--integrator",
         default="euler",
-        choices=("euler", "heun", "rk4", "bs23", "ros1", "ros2", "implicit", "auto"),
+        choices=("euler", "heun", "rk4", "bs23", "ros1", "ros2", "implicit", "bdf2", "auto"),
         help="time integrator (default euler, the paper's; implicit: adaptive backward Euler by minimisation, "
-        "fastest at xi <= 1e-3; 'auto' picks one for --rtol)",
+        "fastest at xi <= 1e-3; bdf2: the same at second order; 'auto' picks one for --rtol)",
     )
     p.add_argument("--rtol", type=float, default=1e-3, help="tolerance of bs23 / target accuracy of 'auto'")
     p.add_argument(
@@ -232,7 +232,7 @@ def _check_dynamics_args(args) -> None:
     if args.xi == 0:
         raise ValueError("--xi 0 is the quasistatic limit: use 'ase-foam qr'")
     props = tuple(args.properties.split(",")) if args.properties else ("energies", "stresses")
-    integrator = "euler" if args.integrator in ("auto", "implicit") else args.integrator
+    integrator = "euler" if args.integrator in ("auto", "implicit", "bdf2") else args.integrator
     RipeningDynamics._validate(
         args.xi, args.alpha, args.b_mf, args.dt, integrator, args.rtol, args.stability, 0.5, args.frame_dt, None, props
     )
@@ -301,7 +301,9 @@ def cmd_ripen(args) -> int:
         print(f"integrator auto: {choice.method} (dt={choice.dt}) because {choice.reason}")
         kw.update(integrator=choice.method, dt=choice.dt)
         if choice.rtol is not None:
-            kw["atol" if choice.method == "implicit" else "rtol"] = choice.rtol
+            kw["atol" if choice.method in ("implicit", "bdf2") else "rtol"] = choice.rtol
+    if kw["integrator"] == "bdf2":  # ImplicitRipening at second order
+        kw.update(integrator="implicit", order=2)
     if kw["integrator"] == "implicit" and kw.get("dt") is not None:
         print("note: --dt is ignored by the implicit integrator (it chooses its steps; --atol sets their accuracy)")
     if kw["integrator"] != "implicit" and kw.get("atol") is not None:

@@ -116,7 +116,9 @@ def _resumed(out: Path, overrides: dict, logfile, stability: str):
     unknown = set(overrides) - set(RESUME_OVERRIDES)
     if unknown:
         raise ValueError(f"cannot change {sorted(unknown)} when resuming; it can change {RESUME_OVERRIDES}")
-    stored_integrator = "implicit" if kind == ImplicitRipening.kind else params.get("integrator", "euler")
+    stored_integrator = params.get("integrator", "euler")
+    if kind == ImplicitRipening.kind:  # backward Euler or, at order 2, BDF2
+        stored_integrator = "bdf2" if int(params.get("order", 1)) == 2 else "implicit"
     integrator = overrides.get("integrator", stored_integrator)
     if integrator == "auto":
         raise ValueError("--integrator auto is not available with --resume: name the integrator to continue with")
@@ -150,8 +152,10 @@ def _resumed(out: Path, overrides: dict, logfile, stability: str):
         append_trajectory=True,
         logfile=logfile,
     )
-    same_family = (integrator == "implicit") == (stored_integrator == "implicit")
-    if integrator == "implicit":
+    implicit = ("implicit", "bdf2")
+    same_family = (integrator in implicit) == (stored_integrator in implicit)
+    if integrator in implicit:
+        kw["order"] = 2 if integrator == "bdf2" else 1
         if "atol" in overrides or (same_family and "atol" in params):
             kw["atol"] = float(overrides.get("atol", params.get("atol")))
         if same_family and "xi" not in changed:
@@ -179,7 +183,7 @@ def _resumed(out: Path, overrides: dict, logfile, stability: str):
     for key in ("dynamics", "rng_state", "dt_next"):
         atoms.info.pop(key, None)
     atoms.info["step"] = int(steps)
-    if integrator == "implicit":
+    if integrator in implicit:
         dyn = ImplicitRipening(atoms, **{k: v for k, v in kw.items() if v is not None or k != "min_bubbles"})
     else:
         dyn = RipeningDynamics(atoms, integrator=integrator, **kw)

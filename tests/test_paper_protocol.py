@@ -53,3 +53,20 @@ def test_make_ripening_knows_bdf2():
     assert isinstance(dyn, ImplicitRipening) and dyn.order == 2 and dyn.atol == 1e-3
     dyn.run_until(0.2)
     assert dyn.todict()["order"] == 2
+
+
+def test_cli_ripens_with_bdf2_and_resumes_it(tmp_path, monkeypatch):
+    from ase_foam import io as fio
+    from ase_foam.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["build", "-n", "60", "--dim", "2", "--phi", "0.9", "--seed", "3", "-o", "foam.traj"]) == 0
+    argv = ["ripen", "foam.traj", "--xi", "0.01", "--integrator", "bdf2", "--frame-dt", "0.5", "-o", "run.traj"]
+    assert main([*argv, "--t-end", "1", "--no-progress"]) == 0
+    assert fio.read("run.traj", -1).info["dynamics"]["order"] == 2
+    assert main(["ripen", "--resume", "run.traj", "--t-end", "2", "--no-progress"]) == 0
+    last = fio.read("run.traj", -1)
+    assert last.info["time"] == 2.0 and last.info["dynamics"]["order"] == 2
+    # switching back to backward Euler on resume is an override, recorded
+    assert main(["ripen", "--resume", "run.traj", "--integrator", "implicit", "--t-end", "3", "--no-progress"]) == 0
+    assert fio.read("run.traj", -1).info["dynamics"]["order"] == 1
