@@ -274,6 +274,7 @@ def proximal_relax(
     steps: int = 1_000_000,
     maxstep: float = 0.1,
     minv: np.ndarray | None = None,
+    state=None,
 ) -> tuple[str, int, np.ndarray]:
     """Minimise U(r) + (c/2) |r - ref|^2 over the positions of ``atoms``, in place.
 
@@ -282,12 +283,13 @@ def proximal_relax(
     ``xi (r - ref) / h = F(r)``. The proximal term makes the problem strongly
     convex at small h, so CG converges in ~sqrt((lambda_max + c) / c)
     iterations. ``minv`` is the preconditioner (default: Jacobi at the start,
-    :func:`jacobi_preconditioner`). Returns (stop reason, iterations, the
+    :func:`jacobi_preconditioner`); ``state`` the caller's :class:`FoamState`
+    of ``atoms`` (its neighbour list brought up to date). Returns (stop reason, iterations, the
     forces -dU/dr at the solution, recovered from the objective's gradient
     without another pass); the calculator's cached results are dropped.
     """
     calc: BubbleCalculator = atoms.calc
-    st = calc.state(atoms)
+    st = calc.state(atoms) if state is None else state  # a caller's state: already validated, list updated
     n = st.n
     pos = st.positions.copy()
     ref = np.ascontiguousarray(ref, dtype=np.float64)

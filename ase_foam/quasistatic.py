@@ -49,7 +49,7 @@ from ase.calculators.singlepoint import SinglePointCalculator
 from ase.md.md import MolecularDynamics
 
 from . import kernels
-from .calculator import BubbleCalculator, foam_state, raise_if_coincident
+from .calculator import BubbleCalculator, FoamState, foam_state, raise_if_coincident
 from .geometry import (
     RADII,
     STOP_REASON,
@@ -285,9 +285,13 @@ class QuasistaticRipening(MolecularDynamics):
         self.cg_steps_total += res.cg_steps
         self.last_work = (res.fire_steps, res.cg_steps)
 
+    def _state(self):
+        """The validated arrays of the current state, neighbour list up to date."""
+        return self.calc.state(self.atoms)
+
     def _forces_and_rates(self) -> tuple[np.ndarray, np.ndarray]:
         """Forces and dV_i/dt at the current positions and radii (one fused pass)."""
-        st = self.calc.state(self.atoms)
+        st = self._state()
         nl = self.calc.nl
         n = st.n
         forces = np.zeros((n, 3))
@@ -333,6 +337,7 @@ class QuasistaticRipening(MolecularDynamics):
             self._removed_in_step = True
         new_radii = np.empty(len(self.vol))
         _, top1, top2 = radii_from_volumes(self.vol, new_radii, self.dim)
+        self._top_pair = float(top1 + top2)
         atoms.arrays[RADII][:] = new_radii
         atoms.info["time"] = self.time
         if len(atoms) < self.min_bubbles:
@@ -542,6 +547,7 @@ class ImplicitRipening(QuasistaticRipening):
             raise ValueError(f"order={order!r}: 1 (backward Euler) or 2 (BDF2)")
         self.order = int(order)
         self._history: list[tuple[float, np.ndarray]] = []  # (t, positions) of the last accepted states
+        self._top_pair = np.inf  # a_1 + a_2, the two largest radii (set by each ripening step)
         self._history_path = None if trajectory is None else Path(str(trajectory) + ".bdf2.npz")
         self.solve_rtol = float(solve_rtol)
         self.xi = float(xi)
@@ -609,8 +615,35 @@ class ImplicitRipening(QuasistaticRipening):
         if self._minv is None or len(self._minv) != len(self.atoms):
             self._minv = jacobi_preconditioner(self.calc, self.calc.state(self.atoms), atoms=self.atoms)
         return proximal_relax(
-            self.atoms, c, start, fmax=tol, steps=self.solve_steps, minv=self._minv / (1 + c * self._minv)
+            self.atoms,
+            c,
+            start,
+            fmax=tol,
+            steps=self.solve_steps,
+            minv=self._minv / (1 + c * self._minv),
+            state=self._state(),
         )
+
+    def _state(self):
+        """The current state's arrays without re-validating what this class itself produced.
+
+        Between frames the positions come from the CG solver (which stops on
+        non-finite values) and the radii from the volumes (positive, vanished
+        bubbles removed): the full checks of :func:`foam_state` cost ~10% of a
+        sub-step and are kept for the states where they can fail, 3D foams whose
+        two largest bubbles approach half the box (the stop rule's ground) and
+        2D foams (whose z must be zeroed).
+        """
+        atoms = self.atoms
+        a = atoms.arrays[RADII]
+        if self.dim != 3 or self._top_pair >= 0.9 * self.box.min_height / 2:
+            return self.calc.state(atoms)
+        pos = atoms.positions
+        if not (pos.flags.c_contiguous and pos.dtype == np.float64):
+            return self.calc.state(atoms)
+        st = FoamState(pos, a, self.box)
+        self.calc.nl.update(pos, a, self.box)
+        return st
 
     def _bdf2_setup(self, h: float, r0: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, float]:
         """BDF2 over h from the last three accepted states: (h / gamma, ref, predictor, error factor).
