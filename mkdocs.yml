@@ -14,6 +14,7 @@ nav:
   - Analysis: analysis.md
   - Command line: cli.md
   - ASE, MDAnalysis and OVITO: ecosystem.md
+  - The paper at its scale: paper.md
   - Figure gallery: gallery.md
   - Studies on Dask: study.md
   - Reliability: reliability.md

@@ -335,7 +335,7 @@ def compare(old: dict, new: dict) -> dict:
     return table
 
 
-def stats(n: int, seeds: list[int], t_qr: float, t_xi: float) -> dict:
+def stats(n: int, seeds: list[int], t_qr: float, t_xi: float, only: list[str] | None = None) -> dict:
     out = {}
     pairs = {"qr": ("qr-fire", "qr-fire+cg", t_qr)}
     for xi in (1e-3, 1e-4):
@@ -344,6 +344,8 @@ def stats(n: int, seeds: list[int], t_qr: float, t_xi: float) -> dict:
         pairs[f"xi={xi:g}, BDF2"] = (f"euler-{xi:g}", f"bdf2-{xi:g}", t_xi)
         pairs[f"xi={xi:g}, BDF2, solves to atol/2"] = (f"euler-{xi:g}", f"bdf2-{xi:g}@3e-4r0.5", t_xi)
     for name, (old, new, t_max) in pairs.items():
+        if only and name not in only:
+            continue
         paths = {p: [RUNS / f"{p}_n{n}_s{s}.traj" for s in seeds] for p in (old, new)}
         have = {p: [q for q in v if q.exists()] for p, v in paths.items()}
         if min(len(v) for v in have.values()) < 2:
@@ -493,7 +495,9 @@ def main(argv=None) -> None:
         help="timing: start from seed 1's run of the paper's method at this time (the analysed regime)",
     )  # fmt: skip
     ap.add_argument("--protocols", nargs="+", default=None, help="runs: only these protocols")
-    ap.add_argument("--only", nargs="+", default=None, help="timing: only these pairs (qr, xi=0.001, xi=0.0001)")
+    ap.add_argument(
+        "--only", nargs="+", default=None, help="timing, stats: only these pairs (e.g. qr, xi=0.001, 'xi=0.001, BDF2')"
+    )
     ap.add_argument("--runs", type=Path, default=RUNS)
     ap.add_argument("--quick", action="store_true", help="N = 250, 2 seeds, short runs (a smoke test)")
     a = ap.parse_args(argv)
@@ -512,7 +516,8 @@ def main(argv=None) -> None:
                 book = run_one(p, a.n, s, t_end)
                 print(f"{p} seed {s}: t = {book.get('t', 0):g}, {book['wall_s']:.0f} s", flush=True)
     if a.part in ("stats", "all"):
-        merge("stats", {"n": a.n, **stats(a.n, a.seeds, a.t_qr, a.t_xi)})
+        old = json.loads(OUT.read_text()).get("stats", {}) if (OUT.exists() and a.only) else {}
+        merge("stats", {**old, "n": a.n, **stats(a.n, a.seeds, a.t_qr, a.t_xi, a.only)})
     if a.part in ("rules", "all"):
         records = rules(json.loads(OUT.read_text()))
         print(f"{len(records)} N = {a.n} records written to {install_rules(records)}")
