@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from ase import Atoms
-from ase.calculators.calculator import Calculator, all_changes
+from ase.calculators.calculator import Calculator, PropertyNotImplementedError, all_changes
 
 from . import kernels
 from .geometry import (
@@ -197,9 +197,105 @@ class BubbleCalculator(Calculator):
             raise ValueError("no atoms: pass atoms or attach this calculator and compute first")
         return atoms
 
+    def _snapshot(self, atoms: Atoms) -> Atoms:
+        """The calculator's copy of ``atoms`` (ASE's contract), refilled in place when it can be.
+
+        ``Calculator.calculate`` makes a new ``atoms.copy()`` on every call, and
+        building an Atoms object costs more than the pair loop at N = 1000. When
+        the previous copy has the same arrays (names, shapes, dtypes) and no
+        constraints, its arrays, cell and pbc are overwritten instead: the same
+        values, without the object. (A reference to ``calc.atoms`` taken earlier
+        therefore follows the calculator's copy, as it would not in ASE.)
+        """
+        snap = self.atoms if self.atoms is not None else getattr(self, "_spare", None)
+        if (
+            snap is None
+            or snap is atoms
+            or atoms.constraints
+            or snap.arrays.keys() != atoms.arrays.keys()
+            or any(snap.arrays[k].shape != v.shape or snap.arrays[k].dtype != v.dtype for k, v in atoms.arrays.items())
+        ):
+            return atoms.copy()
+        for k, v in atoms.arrays.items():
+            np.copyto(snap.arrays[k], v)
+        snap.cell.array[:] = atoms.cell.array
+        snap.pbc[:] = atoms.pbc
+        snap.info = dict(atoms.info)
+        return snap
+
+    def _state_for(self, system_changes) -> FoamState:
+        """The validated state of ``self.atoms``; after a move of positions only, only positions are checked.
+
+        ASE's ``get_property`` names what changed since the last call
+        (:meth:`check_state`). Radii, cell and pbc unchanged since a full
+        validation need not be validated again; positions are (finite, in the
+        plane of a 2D foam, and the two-image rule where the two largest
+        bubbles allow it).
+        """
+        atoms = self.atoms
+        cached = getattr(self, "_validated", None)
+        if cached is None or set(system_changes) - {"positions"} or cached[0] != len(atoms):
+            st = self.state(atoms)
+            a = st.radii
+            top = float(np.sum(np.partition(a, len(a) - 2)[-2:])) if len(a) > 1 else 0.0
+            self._validated = (len(atoms), st.box, top)
+            return st
+        _, box, top = cached
+        pos = np.ascontiguousarray(atoms.positions, dtype=np.float64)
+        radii = atoms.arrays[RADII]
+        check_positions(pos, box.dim, radii)
+        if box.dim == 2:
+            pos = pos.copy()
+            pos[:, 2] = 0.0
+        if top >= box.min_height / 2:  # only then can a pair touch through two images
+            check_minimum_image(radii, box, positions=pos)
+        st = FoamState(pos, np.ascontiguousarray(radii, dtype=np.float64), box)
+        self.nl.update(st.positions, st.radii, st.box)
+        return st
+
+    def reset(self):
+        self._spare = self.atoms  # kept for reuse by _snapshot
+        Calculator.reset(self)
+
+    def get_property(self, name, atoms=None, allow_calculation=True):
+        """ASE's ``Calculator.get_property`` (3.23-3.30), with the calculator's copy refilled in place.
+
+        Identical in behaviour; the one difference is ``_snapshot`` instead of
+        a new ``atoms.copy()`` per recalculation (the largest part of a small
+        foam's call, measured in docs/benchmarks.md).
+        """
+        if name not in self.implemented_properties:
+            raise PropertyNotImplementedError(f"{name} property not implemented")
+        if atoms is None:
+            atoms = self.atoms
+            system_changes = []
+        else:
+            system_changes = self.check_state(atoms)
+            if system_changes:
+                self._spare = self.atoms if self.atoms is not None else getattr(self, "_spare", None)
+                self.atoms = None
+                self.results = {}
+        if name not in self.results:
+            if not allow_calculation:
+                return None
+            if self.use_cache:
+                self.atoms = self._snapshot(atoms)
+            self._snapped = True
+            try:
+                self.calculate(atoms, [name], system_changes)
+            finally:
+                self._snapped = False
+        if name not in self.results:
+            raise PropertyNotImplementedError(f"{name} not present in this calculation")
+        result = self.results[name]
+        if isinstance(result, np.ndarray):
+            result = result.copy()
+        return result
+
     def calculate(self, atoms=None, properties=("energy",), system_changes=all_changes):
-        Calculator.calculate(self, atoms, properties, system_changes)
-        st = self.state(self.atoms)
+        if atoms is not None and not (getattr(self, "_snapped", False) and self.atoms is not None):
+            self.atoms = self._snapshot(atoms)
+        st = self._state_for(system_changes)
         n = st.n
         want_energies = "energies" in properties
         want_virial = "stress" in properties

@@ -263,9 +263,8 @@ def check_positions(pos: np.ndarray, dim: int, radii: np.ndarray | None = None) 
     ASE's finite-difference displacements) are tolerated, larger ones mean the
     atoms are not a 2D foam and are refused.
     """
-    bad = ~np.isfinite(pos).all(axis=1)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
+    if not np.isfinite(pos).all():  # one pass; the culprit is looked for only when there is one
+        i = int(np.flatnonzero(~np.isfinite(pos).all(axis=1))[0])
         raise FoamInputError(f"position of bubble {i} is {pos[i].tolist()}: must be finite")
     if dim == 2 and len(pos):
         spread = float(np.ptp(pos[:, 2]))

@@ -342,3 +342,33 @@ def test_a_2d_foam_given_a_3d_box_gets_a_hint():
 def test_random_foam_parameters(kwargs, match):
     with pytest.raises(ValueError, match=match):
         random_foam(**kwargs)
+
+
+def test_repeated_calls_refill_the_calculators_copy_and_still_catch_bad_input():
+    """The in-place copy and the positions-only validation give ASE's answers and ASE's errors."""
+    from ase_foam.geometry import FoamInputError
+
+    atoms = random_foam(200, phi=0.8, dim=3, seed=12)
+    atoms.calc = BubbleCalculator()
+    f0 = atoms.get_forces()
+    snap = atoms.calc.atoms
+    atoms.positions[3] += 0.05
+    f1 = atoms.get_forces()
+    assert atoms.calc.atoms is snap  # refilled, not rebuilt
+    assert np.array_equal(atoms.calc.atoms.positions, atoms.positions)
+    fresh = atoms.copy()
+    fresh.calc = BubbleCalculator()
+    assert np.array_equal(f1, fresh.get_forces()) and not np.array_equal(f0, f1)
+    atoms.arrays["radii"][5] *= 1.1  # radii change: validated and used
+    fresh.arrays["radii"][5] *= 1.1
+    assert np.allclose(atoms.get_forces(), fresh.get_forces(), rtol=0, atol=1e-15)
+    atoms.positions[7, 1] = np.nan
+    with pytest.raises(FoamInputError, match="position of bubble 7"):
+        atoms.get_forces()
+    atoms.positions[7, 1] = 1.0
+    atoms.arrays["radii"][2] = -1.0
+    with pytest.raises(FoamInputError, match="radius of bubble 2"):
+        atoms.get_forces()
+    atoms.arrays["radii"][2] = 1.0
+    del atoms[[0]]  # fewer bubbles: a new copy
+    assert len(atoms.get_forces()) == 199 and len(atoms.calc.atoms) == 199
