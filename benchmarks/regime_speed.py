@@ -304,7 +304,35 @@ def observables(paths: list[Path], t_min: float, t_max: float, lags=LAGS) -> dic
         rel = np.diff(u) / u[:-1]
         independent.append(-rel[rel < 0])
     obs["_drops"] = np.concatenate(independent)
+    obs["_drops_runs"] = independent
     return obs
+
+
+def seed_permutation_ks(old_runs: list[np.ndarray], new_runs: list[np.ndarray]) -> tuple[float, float]:
+    """KS distance of the pooled drops of two ensembles and its p-value under relabelling whole seeds.
+
+    Drops within one run are correlated and runs differ from each other, so
+    the pooled two-sample KS p-value overstates the evidence (measured: two
+    ensembles of the same method at two solve tolerances give p = 0.03). Here
+    the null distribution is that of the same statistic over every split of
+    the 2k runs into two groups of k (35 splits for 4 + 4 seeds).
+    """
+    from itertools import combinations
+
+    from scipy.stats import ks_2samp
+
+    runs = list(old_runs) + list(new_runs)
+    k = len(old_runs)
+
+    def d(group):
+        a = np.concatenate([runs[i] for i in group])
+        b = np.concatenate([runs[i] for i in range(len(runs)) if i not in group])
+        return float(ks_2samp(a, b).statistic)
+
+    observed = d(tuple(range(k)))
+    splits = [g for g in combinations(range(len(runs)), k) if 0 in g]  # each split once
+    null = np.array([d(g) for g in splits])
+    return observed, float(np.mean(null >= observed - 1e-12))
 
 
 def compare(old: dict, new: dict) -> dict:
@@ -326,11 +354,14 @@ def compare(old: dict, new: dict) -> dict:
             "agree": bool(abs(mn - mo) <= 2 * se) if se > 0 else bool(mn == mo),
         }
     ks = ks_2samp(old["_drops"], new["_drops"])
+    _, p_seeds = seed_permutation_ks(old["_drops_runs"], new["_drops_runs"])
     table["drop_distribution_ks"] = {
         "n": [len(old["_drops"]), len(new["_drops"])],
         "statistic": float(ks.statistic),
         "p": float(ks.pvalue),
-        "agree": bool(ks.pvalue > 0.01),
+        # the verdict is the seed-level test's (the pooled p-value is reported, not trusted)
+        "p_seed_permutation": p_seeds,
+        "agree": bool(p_seeds > 0.05),
     }
     return table
 
@@ -374,7 +405,7 @@ def stats(n: int, seeds: list[int], t_qr: float, t_xi: float, only: list[str] | 
             if "old" in v:
                 print(f"   {key:22s} {v['old']:.4g} +- {v['old_sem']:.2g}   {v['new']:.4g} +- {v['new_sem']:.2g}")
             else:
-                print(f"   {key:22s} KS p = {v['p']:.3g}")
+                print(f"   {key:22s} KS p = {v['p']:.3g} (pooled), {v['p_seed_permutation']:.3g} (seed permutation)")
     return out
 
 

@@ -384,9 +384,11 @@ def regime_section(lines):
                         f"{fmt(v['z'], 2)} | {fmt(v['agree'])} |"
                     )
                 else:
+                    seeds = v.get("p_seed_permutation")
+                    perm = f", seed-permutation p = {seeds:.2g}" if seeds is not None else ""
                     lines.append(
-                        f"| energy drops: KS two-sample | statistic {v['statistic']:.3f} | p = {v['p']:.3g} | | "
-                        f"{fmt(v['agree'])} |"
+                        f"| energy drops: KS two-sample | statistic {v['statistic']:.3f} | pooled p = {v['p']:.3g}"
+                        f"{perm} | | {fmt(v['agree'])} |"
                     )
             lines.append("")
     lines += [

@@ -43,6 +43,19 @@ CAPTIONS = {
 }
 
 
+# how each larger scale's runs ended and what they cost (measured when they were made)
+STOP_NOTE = {
+    "medium": "the two largest bubbles span half the box (the stricter stop rule of that time, "
+    "now `stop_rule='radii'`)",
+    "paper": "the paper's rule (two bubbles touching through two periodic images)",
+}
+COST_NOTE = {
+    "medium": "about 45 minutes on 2 cores; the quasistatic runs the others need take about 1.5 hours more",
+    "paper": "the runs: `python examples/campaign.py --scale paper --workers 2`, resumable; their wall times "
+    "are in [The paper at its scale](paper.md)",
+}
+
+
 def _fmt(x) -> str:
     return f"{x:.3g}" if isinstance(x, float) else str(x)
 
@@ -53,7 +66,7 @@ def main():
     p.add_argument(
         "--also",
         nargs="*",
-        default=["medium"],
+        default=["medium", "paper"],
         help="larger scales whose numbers (where recorded) join the tables as extra columns",
     )
     args = p.parse_args()
@@ -61,9 +74,11 @@ def main():
     numbers = json.loads((HERE / "_runs" / args.scale / "numbers.json").read_text())
     extra = {}
     for scale in args.also:
-        path = HERE / "_runs" / scale / "numbers.json"
-        if path.exists():
-            extra[scale] = json.loads(path.read_text())
+        # the numbers of a scale's runs, or the committed copy beside its figures (docs/img/<scale>/)
+        for path in (HERE / "_runs" / scale / "numbers.json", HERE.parent / "docs" / "img" / scale / "numbers.json"):
+            if path.exists():
+                extra[scale] = json.loads(path.read_text())
+                break
     lines = [
         "# Figure gallery",
         "",
@@ -72,9 +87,8 @@ def main():
         f"analysis window t > {c['t_min']:g}). Regenerate with "
         "`for f in examples/fig_*.py; do python $f --scale laptop; done && python examples/make_gallery.py` "
         "(about 9 minutes on 2 cores; the runs are shared, see `examples/campaign.py`). `--scale paper` is the "
-        "paper's set-up (N = 1000, 4 seeds, xi = 1e-4 .. 1, t = 600): about a day on 2 cores, dominated by "
-        "xi = 1e-4 (6e7 Euler steps per run) and the quasistatic runs (6000 FIRE minima each; measured at the "
-        "medium scale: ~37 minutes per 120 time units per run).",
+        "paper's set-up (N = 1000, 4 seeds, xi = 1e-4 .. 1, t = 600 or the stop rule): see "
+        "[The paper at its scale](paper.md) for what it costs and where it stands.",
         "",
         '!!! note "What the laptop scale can and cannot show"',
         "    The trends are the paper's: intermittent, near-minimum dynamics at small xi and smooth motion far above",
@@ -92,10 +106,10 @@ def main():
         lines += [
             f"{len(made)} of the figures were also made at the **{scale}** scale (N = {e['n']}, "
             f"{len(e['seeds'])} seeds, xi = {', '.join(f'{x:g}' for x in e['xis'])}, t up to {e['t_end']:g} or until "
-            f"the two largest bubbles span half the box, as in the paper; window t > {e['t_min']:g}): their numbers "
+            f"{STOP_NOTE.get(scale, 'the stop rule')}; window t > {e['t_min']:g}): their numbers "
             f"are the *{scale}* column and their pictures are linked under each figure. Command: "
             f"`for f in {names}; do python examples/fig_$f.py --scale {scale} --out docs/img/{scale}; done` "
-            "(about 45 minutes on 2 cores; the quasistatic runs the others need take about 1.5 hours more).",
+            f"({COST_NOTE.get(scale, 'see examples/campaign.py')}).",
             "",
         ]
     for name, (title, caption) in CAPTIONS.items():
