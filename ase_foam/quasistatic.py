@@ -705,6 +705,25 @@ class ImplicitRipening(QuasistaticRipening):
             return factor * float(gap), 2
         return 0.5 * h / self.xi * float(np.sqrt(((forces1 - forces0) ** 2).sum(axis=1)).max()), 1
 
+    # BDF2 is zero-stable for step ratios below 1 + sqrt(2); keep a margin
+    max_ratio = 2.0
+
+    def _next_step(self, t_end: float) -> tuple[float, float]:
+        """(the step asked for, the step to take): h, cut to end on the frame time.
+
+        For BDF2 the ratio to the previous step is capped at ``max_ratio``, and
+        the last two steps before a frame share what is left instead of
+        leaving a sliver (a sliver followed by a full step is a ratio of 10 or
+        more, outside BDF2's zero-stability, measured on 7% of the steps before).
+        """
+        h_req = self.h
+        left = t_end - self.time
+        if self.order == 2 and len(self._history) >= 2:
+            h_req = min(h_req, self.max_ratio * (self._history[-1][0] - self._history[-2][0]))
+            if h_req < left < 2 * h_req:
+                return h_req, left / 2
+        return h_req, min(h_req, left)
+
     def _step_factor(self, err: float, order: int) -> float:
         """The standard controller: h scales as (atol / err)^(1 / (order + 1)), with a safety margin."""
         return max(0.2, self.safety * (self.atol / err) ** (1.0 / (order + 1)))
@@ -723,8 +742,7 @@ class ImplicitRipening(QuasistaticRipening):
         self._minv = None
         while self.time < t_end - 1e-9 * self.dt and not self.terminated:
             forces0, dv = self._forces_and_rates()
-            h_req = self.h
-            h = min(h_req, t_end - self.time)
+            h_req, h = self._next_step(t_end)
             saved = (self.atoms.positions.copy(), self.atoms.arrays[RADII].copy(), self.vol.copy(), self.time)
             self._tags_before = self.atoms.get_tags().copy()
             err, order = self._substep(h, forces0, dv)
