@@ -23,27 +23,27 @@ def square_lattice(m: int = 6, spacing: float = 0.9, radius: float = 0.5) -> Ato
 
 
 def test_square_crystal_moduli_are_analytic():
-    l, s = 0.9, 1.0
-    atoms = square_lattice(spacing=l)
+    ell, s = 0.9, 1.0
+    atoms = square_lattice(spacing=ell)
     m = static_moduli(atoms)
-    v1 = -(1 - l / s) / s  # V'(l)
+    v1 = -(1 - ell / s) / s  # V'(l)
     # a Bravais lattice deforms affinely: no non-affine correction
-    assert m.G == pytest.approx(v1 / l, rel=1e-12)
-    assert m.G_affine == pytest.approx(v1 / l, rel=1e-12)
+    assert m.G == pytest.approx(v1 / ell, rel=1e-12)
+    assert m.G_affine == pytest.approx(v1 / ell, rel=1e-12)
     # B = -V dP/dV with P(l) = -V'(l)/l, V = N l^2
-    assert m.B == pytest.approx(1 / (2 * s * l), rel=1e-12)
-    assert m.pressure == pytest.approx(-v1 / l, rel=1e-12)
+    assert m.B == pytest.approx(1 / (2 * s * ell), rel=1e-12)
+    assert m.pressure == pytest.approx(-v1 / ell, rel=1e-12)
     assert m.n_rattlers == 0
 
 
 def test_affine_shear_of_the_crystal_gives_the_analytic_stress():
-    l, s = 0.9, 1.0
-    atoms = square_lattice(spacing=l)
+    ell, s = 0.9, 1.0
+    atoms = square_lattice(spacing=ell)
     for gamma in (0.01, 0.1, -0.2):
         sheared = deform(atoms, np.array([[0, 1.0], [0, 0]]), gamma)
         sheared.calc = BubbleCalculator()
-        r = l * np.sqrt(1 + gamma**2)  # the y bonds stretch; the x bonds do not change
-        sxy = -(1 - r / s) / s * (l * gamma / np.sqrt(1 + gamma**2)) / l**2
+        r = ell * np.sqrt(1 + gamma**2)  # the y bonds stretch; the x bonds do not change
+        sxy = -(1 - r / s) / s * (ell * gamma / np.sqrt(1 + gamma**2)) / ell**2
         assert sheared.get_stress()[5] == pytest.approx(sxy, rel=1e-12)
 
 
