@@ -137,6 +137,14 @@ class RipeningDynamics(MolecularDynamics):
         minimum image and the forces are exact); "radii" as soon as the two
         largest radii sum to half the box height (stop reason "spanning"),
         the earlier, stricter rule.
+    shear : ase_foam.shear.ShearProtocol or None
+        Shear the foam: ``SteadyShear(rate)`` or ``OscillatoryShear(gamma0,
+        omega)``, flow along x, gradient along y, in a Lees-Edwards
+        (tilting, remapped) cell; the drag acts on the velocity relative to
+        the affine flow, ``xi (dr_i/dt - gamma_dot y_i e_x) = F_i``
+        (:mod:`ase_foam.shear`). Integrators euler, heun, rk4; the sheared
+        loop always applies the "contacts" stop rule. None (default): no
+        shear, and no cost.
     append_trajectory : bool
         Append to an existing trajectory instead of overwriting it.
     """
@@ -163,8 +171,10 @@ class RipeningDynamics(MolecularDynamics):
         seed: int | None = None,
         skin: float = 0.1,
         stop_rule: str = "contacts",
+        shear=None,
     ):
         self.stop_rule = check_stop_rule(stop_rule)
+        self.shear = None
         self.auto_choice = None
         if integrator == "auto":
             from .autoselect import choose_integrator
@@ -219,6 +229,13 @@ class RipeningDynamics(MolecularDynamics):
             )
         self._ripening = bool(ripening)
         self._build_params()
+        self._integrate = I.advance
+        if shear is not None:
+            from .shear import ShearDrive
+
+            self.shear = ShearDrive(shear, atoms, self.integrator, self.dim)
+            self.shear.bind(self)
+            self._integrate = self.shear.advance
         if integrator in I.EXPLICIT_FIXED and stability != "ignore":
             self.check_stability(action=stability)
         self._writer = None
@@ -353,6 +370,12 @@ class RipeningDynamics(MolecularDynamics):
         return float(self.fs[I.F_T])
 
     def todict(self) -> dict:
+        d = self._todict()
+        if self.shear is not None:
+            d["shear"] = self.shear.todict()
+        return d
+
+    def _todict(self) -> dict:
         return {
             "type": "ripening-dynamics",
             "xi": self.xi,
@@ -484,7 +507,7 @@ class RipeningDynamics(MolecularDynamics):
         while total < max_steps:
             self.fs[I.F_TSTOP] = t_stop
             A, bw, be = self.tab
-            steps, stop, self.nl.offsets, self.nl.partners, n_removed = I.advance(
+            steps, stop, self.nl.offsets, self.nl.partners, n_removed = self._integrate(
                 I.METHODS[self.integrator],
                 A,
                 bw,
@@ -613,6 +636,8 @@ class RipeningDynamics(MolecularDynamics):
         atoms.arrays[RADII][:] = self.radii
         atoms.info["time"] = self.get_time()
         atoms.info["step"] = int(self.nsteps)
+        if self.shear is not None:
+            self.shear.sync(atoms, self.get_time())
 
     def _frame_results(self) -> dict:
         """Energy (and requested properties) of the current state, computed now."""
@@ -802,6 +827,10 @@ class RipeningDynamics(MolecularDynamics):
         kwargs["stop_rule"] = params.get("stop_rule", "radii")  # frames from before the option used radii
         kwargs["properties"] = tuple(params["properties"])
         kwargs["skin"] = params.get("skin", 0.1)
+        if params.get("shear"):
+            from .shear import shear_from_dict
+
+            kwargs["shear"] = shear_from_dict(params["shear"])
         kwargs.update(stability="ignore", trajectory=path, append_trajectory=True)
         kwargs.update(overrides)
         atoms.calc = BubbleCalculator(epsilon=params.get("epsilon", 1.0))

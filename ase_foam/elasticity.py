@@ -302,6 +302,67 @@ def static_moduli(atoms: Atoms, shear_planes: bool = True, check_fmax: float | N
     )
 
 
+def dynamic_moduli(atoms: Atoms, omega: np.ndarray | float, xi: float, check_fmax: float | None = 1e-8) -> np.ndarray:
+    """Linear-response G*(omega) = G' + i G'' of the overdamped foam under simple shear (flow x, gradient y).
+
+    Linearising ``xi (du/dt) = -H u - Xi gamma(t)`` (the drag on the velocity
+    relative to the affine flow, :mod:`ase_foam.shear`) about a minimum and
+    taking ``sigma_xy = (1/V)(B gamma + Xi^T u)`` gives
+
+        G*(omega) = (1/V) [ B - Xi^T (H + i omega xi)^-1 Xi ],
+
+    elastic (G* -> G of :func:`static_moduli`) for omega xi << lambda_min and
+    affine (G* -> G_affine) for omega xi >> lambda_max, each Hessian mode a
+    Maxwell element in between. Every bubble takes part (a rattler's
+    relaxation is not instantaneous at finite omega); ``H + i omega xi`` is
+    invertible for omega > 0. This is what a small-amplitude oscillatory
+    shear run of :class:`~ase_foam.dynamics.RipeningDynamics` without
+    ripening must measure.
+
+    Parameters
+    ----------
+    omega : float or array
+        Angular frequencies, > 0.
+    xi : float
+        Damping factor.
+
+    Returns
+    -------
+    complex ndarray of the shape of ``omega``.
+    """
+    om = np.atleast_1d(np.asarray(omega, dtype=np.float64))
+    if not (np.all(np.isfinite(om)) and np.all(om > 0)):
+        raise ValueError("omega must be finite and > 0 (for omega -> 0 use static_moduli)")
+    if not (np.isfinite(xi) and xi > 0):
+        raise ValueError(f"xi={xi!r}: must be finite and > 0")
+    if not isinstance(atoms.calc, BubbleCalculator):
+        atoms.calc = BubbleCalculator()
+    if check_fmax is not None:
+        check_relaxed(atoms, check_fmax)
+    eps = float(atoms.calc.parameters["epsilon"])
+    i, j, rij, s, dim, volume = _contacts(atoms)
+    n = len(atoms)
+    out = np.zeros(om.shape, dtype=complex)
+    if len(i) == 0:
+        return out.reshape(np.shape(omega))
+    K = _stiffness(rij, s, eps, dim)
+    Hm = _hessian(K, i, j, n, dim).tocsc()
+    D = np.zeros((dim, dim))
+    D[0, 1] = 1.0
+    w = rij[:, :dim] @ D.T
+    kw = np.einsum("cab,cb->ca", K, w)
+    born = float(np.einsum("ca,ca->", w, kw))
+    x = np.zeros((n, dim))
+    np.add.at(x, i, kw)
+    np.add.at(x, j, -kw)
+    x = x.ravel()
+    eye = sp.identity(dim * n, format="csc")
+    for k, wk in enumerate(om):
+        u = spla.spsolve((Hm + 1j * wk * xi * eye).tocsc(), x.astype(complex))
+        out[k] = (born - x @ u) / volume
+    return out.reshape(np.shape(omega))
+
+
 def deform(atoms: Atoms, D: np.ndarray, gamma: float) -> Atoms:
     """A copy of ``atoms`` deformed affinely by F = I + gamma D (cell and positions).
 
@@ -396,6 +457,7 @@ __all__ = [
     "backbone",
     "check_relaxed",
     "deform",
+    "dynamic_moduli",
     "finite_strain_moduli",
     "static_moduli",
 ]
