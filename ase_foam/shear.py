@@ -250,6 +250,9 @@ def _sheared_rhs(
     n = pos.shape[0]
     tilt = _cell_at(t, sprm, geo, H, Hinv)
     gam = tilt / geo[G_LY]
+    # an untilted cell takes the kernels' orthorhombic path, bit for bit what an unsheared run does
+    # (the 2D contact chord is ill-conditioned at tiny overlaps, so the two paths differ by ~1e-10)
+    ortho = H[1, 0] == 0.0
     ripen = prm[_P_RIPEN] > 0.0
     if ripen and radii_from_vol:
         mean_a, _, _ = radii_from_volumes(vol, radii, dim)
@@ -274,7 +277,7 @@ def _sheared_rhs(
         e2 = 0.0
     if e1 + e2 + abs(dg) * (sst[S_SMAX] + r_buffer[0]) > r_buffer[0]:
         offsets, partners, _ = rebuild(
-            pos, radii, H, Hinv, False, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, partners
+            pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, partners
         )
         sst[S_GBUILD] = gam
         sst[S_SMAX] = 2.0 * radii.max() if n else 0.0
@@ -283,10 +286,10 @@ def _sheared_rhs(
     eps = prm[_P_EPS]
     if ripen:
         kernels.inverse_radii(radii, inv_a)
-        energy = kernels.forces_flux(pos, radii, inv_a, H, Hinv, False, dim, offsets, partners, eps, kp, kv, status)
+        energy = kernels.forces_flux(pos, radii, inv_a, H, Hinv, ortho, dim, offsets, partners, eps, kp, kv, status)
         apply_rate_law(kv, radii, mean_a, prm[_P_ALPHA], prm[_P_BMF], kv)
     else:
-        energy = kernels.energy_forces(pos, radii, H, Hinv, False, offsets, partners, eps, kp, status)
+        energy = kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, kp, status)
         kv[:] = 0.0
     inv_xi = 1.0 / prm[_P_XI]
     gd = _gamma_dot(sprm, t)
