@@ -38,6 +38,8 @@ examples:
   ase-foam analyse run1.traj run2.traj -o results/
   ase-foam show run.traj --frame -1 --color-by pressure -o snapshot.png
   ase-foam study run examples/study_quick.toml    # many runs on Dask, resumable
+  ase-foam moduli foam.traj --check               # static G, B by linear response (docs/rheology.md)
+  ase-foam shear foam.traj --xi 0.1 --rate 1e-3 --t-end 200 -o sheared.traj
 
 Model: xi dr/dt = F (harmonic bubbles, eps = 1), dV/dt from Ostwald ripening
 (alpha = 0.05, b_mf = 0.04); Deborah number De = xi * alpha. See docs/.
@@ -485,6 +487,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", default=None, help="address of a running Dask scheduler (default: LocalCluster)")
     p.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: cores)")
     p.set_defaults(func=cmd_study, section="study")
+
+    from .shear_cli import add_commands as add_rheology_commands
+
+    add_rheology_commands(sub)  # moduli, shear
     return parser
 
 
