@@ -387,6 +387,9 @@ class FiniteStrainModuli:
     B: float
     strain: float
     minimizer_steps: int
+    contact_changes: int = 0
+    """Contacts made or broken between the unstrained and the four strained minima: where > 0 the
+    finite difference is a secant across contact changes, not the derivative."""
 
     def asdict(self) -> dict:
         return asdict(self)
@@ -414,15 +417,23 @@ def finite_strain_moduli(
     dim = box_of(atoms).dim
     eps = float(atoms.calc.parameters["epsilon"]) if isinstance(atoms.calc, BubbleCalculator) else 1.0
     steps = 0
+    changes = 0
+
+    def contact_set(a):
+        pairs, _ = BubbleCalculator(epsilon=eps).get_contacts(a)
+        return {(min(p), max(p)) for p in map(tuple, pairs.tolist())}
+
+    base = contact_set(atoms)
 
     def relaxed(D, h):
-        nonlocal steps
+        nonlocal steps, changes
         b = deform(atoms, D, h)
         b.calc = BubbleCalculator(epsilon=eps)
         res = minimize(b, fmax=fmax, minimizer=minimizer)
         if not res.converged:
             raise RuntimeError(f"relaxation at strain {h:g} ended '{res.reason}'")
         steps += res.steps
+        changes += len(contact_set(b) ^ base)
         return b, b.get_stress(voigt=False)
 
     Dg = np.zeros((3, 3))
@@ -438,7 +449,9 @@ def finite_strain_moduli(
     pp = -np.trace(bp_stress[:dim, :dim]) / dim
     pm = -np.trace(bm_stress[:dim, :dim]) / dim
     B = -vol0 * (pp - pm) / (vp - vm)
-    return FiniteStrainModuli(G=float(G), B=float(B), strain=float(strain), minimizer_steps=int(steps))
+    return FiniteStrainModuli(
+        G=float(G), B=float(B), strain=float(strain), minimizer_steps=int(steps), contact_changes=int(changes)
+    )
 
 
 def check_relaxed(atoms: Atoms, fmax: float = 1e-8) -> None:
