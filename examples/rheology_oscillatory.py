@@ -125,7 +125,7 @@ def main() -> None:
         fg = fit_power_law(g.lagtimes, g.msd, decades=0.5)
         res["mason"] = dict(omega=om_m.tolist(), G_abs=G_m.tolist(), G_abs_mean_radius=G_m_a.tolist(), mean_radius=mean_a,
                             strain_exponent=fs.exponent, stress_exponent=fg.exponent,
-                            beta=0.5 * (fs.exponent - fg.exponent), n_reduced=int(s.n_reduced))  # fmt: skip
+                            beta=0.5 * (fs.exponent - fg.exponent), n_reduced=[int(v) for v in np.atleast_1d(s.n_reduced)])  # fmt: skip
         noise = {}
         for om in c["omegas"]:
             li = lock_in(r["t"], r["stress"][:, 5], c["gamma0"], om, -om * c["t_age"])
