@@ -12,6 +12,7 @@ nav:
   - Protocols: protocols.md
   - Integrators, speed and accuracy: integrators.md
   - Analysis: analysis.md
+  - Rheology and shear: rheology.md
   - Command line: cli.md
   - Figure gallery: gallery.md
   - Studies on Dask: study.md

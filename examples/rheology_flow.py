@@ -36,6 +36,7 @@ import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import curve_fit  # noqa: E402
 
@@ -50,7 +51,7 @@ SCALES = {
     "quick": dict(n=150, phi=0.8, xi=0.1, rates=[1e-2, 1e-1], strain=0.2, t_ripen_max=50.0, aqs_step=1e-2,
                   qr_dt=0.5, qr_t=5.0),
     "small": dict(n=300, phi=0.75, xi=0.1, rates=[1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1], strain=1.0,
-                  t_ripen_max=400.0, aqs_step=2e-3, qr_dt=0.1, qr_t=30.0),
+                  t_ripen_max=200.0, aqs_step=2e-3, qr_dt=0.1, qr_t=30.0),
 }  # fmt: skip
 
 
@@ -66,7 +67,7 @@ def steady(state, xi, rate, strain, ripening):
     dyn.run(n_steps)
     r = rec.arrays()
     half = r["strain"] >= 0.5 * strain
-    return dict(rate=rate, ripening=ripening, sigma=float(np.mean(r["stress"][half, 5])),
+    return dict(rate=rate, ripening=ripening, strain=strain, sigma=float(np.mean(r["stress"][half, 5])),
                 sigma_sem=float(np.std(r["stress"][half, 5]) / np.sqrt(max(half.sum() / 20, 1))),
                 pressure=float(-np.mean(r["stress"][half, :3].sum(axis=1)) / 3), n_end=len(atoms),
                 wall_s=time.perf_counter() - w0, stop=dyn.stop_reason,
@@ -92,8 +93,10 @@ def main() -> None:
     out = dict(scale=args.scale, n=c["n"], phi=c["phi"], xi=xi, strain=c["strain"], runs=[])
     for rate in c["rates"]:
         out["runs"].append(steady(state, xi, rate, c["strain"], False))
-        if c["strain"] / rate <= c["t_ripen_max"]:
-            out["runs"].append(steady(state, xi, rate, c["strain"], True))
+        # with ripening only within the time a small foam ripens before its bubbles span the box
+        ripen_strain = min(c["strain"], rate * c["t_ripen_max"])
+        if ripen_strain >= 0.3 * c["strain"]:
+            out["runs"].append(steady(state, xi, rate, ripen_strain, True))
         for r in out["runs"][-2:]:
             if r["rate"] == rate:
                 print(f"rate {rate:g} ripening={r['ripening']}: sigma_xy = {r['sigma']:.4g} ({r['wall_s']:.1f} s)")
@@ -179,6 +182,7 @@ def main() -> None:
             h, e = np.histogram(d, bins=edges, density=True)
             ax3.loglog(np.sqrt(e[1:] * e[:-1]), np.where(h > 0, h, np.nan), "o-", ms=3, label=name)
     ax3.set(xlabel=r"$-\Delta U / U$", ylabel="pdf", title="energy drops")
+    ax3.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax3.legend(fontsize=7, frameon=False)
     fig.tight_layout()
     Path(args.out).mkdir(parents=True, exist_ok=True)

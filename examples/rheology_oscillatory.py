@@ -47,8 +47,8 @@ from ase_foam.shear import OscillatoryShear, StressRecorder, lock_in  # noqa: E4
 SCALES = {
     "quick": dict(n=150, phi=0.8, t_age=5.0, window=40.0, xis=[1e-1], omegas=[0.3, 3.0], periods=3,
                   gamma0=1e-3, sweep=[1e-3, 1e-2], sweep_omega=1.0, frame_dt=0.5),
-    "small": dict(n=300, phi=0.75, t_age=60.0, window=300.0, xis=[1e-2, 1e-1], omegas=list(np.logspace(-1.3, 1.0, 6)),
-                  periods=4, gamma0=1e-2, sweep=[1e-4, 1e-3, 1e-2, 3e-2, 1e-1], sweep_omega=0.5, frame_dt=0.5),
+    "small": dict(n=1000, phi=0.75, t_age=30.0, window=300.0, xis=[1e-2, 1e-1], omegas=list(np.logspace(-1.0, 1.0, 5)),
+                  periods=4, gamma0=1e-2, sweep=[1e-4, 1e-3, 1e-2, 3e-2, 1e-1], sweep_omega=10**-0.5, frame_dt=0.5),
 }  # fmt: skip
 
 
@@ -142,18 +142,29 @@ def main() -> None:
         om = np.array([d["omega"] for d in res["direct"]])
         Gd = np.array([d["G_abs"] for d in res["direct"]])
         beta_direct = fit_power_law(om, Gd, decades=None).exponent
-        res["beta_direct"] = beta_direct
+        res["beta_direct"] = beta_direct  # over all omegas
+        low = om <= 1.0 + 1e-9
+        res["beta_direct_low"] = fit_power_law(om[low], Gd[low], decades=None).exponent  # the low-frequency decade
+        mlow = (om_m >= om[low].min()) & (om_m <= 1.0)
+        res["beta_mason_low"] = fit_power_law(om_m[mlow], G_m[mlow], decades=None).exponent if mlow.sum() > 1 else None
         # ratio direct / Mason at the omegas both cover
         inside = (om >= om_m.min()) & (om <= om_m.max())
         ratio = Gd[inside] / np.interp(np.log(om[inside]), np.log(om_m), G_m) if inside.any() else np.array([])
         res["ratio_direct_over_mason"] = dict(omega=om[inside].tolist(), ratio=ratio.tolist())
+        # Mason with the <a> factor: the 3 pi that would make it agree is 3 pi / ratio_a^2
+        ratio_a = ratio / mean_a
+        res["ratio_direct_over_mason_with_mean_radius"] = ratio_a.tolist()
+        res["effective_3pi"] = (3 * np.pi / ratio_a**2).tolist()
         out["xi"][f"{xi:g}"] = res
         print(f"xi={xi:g}: beta direct {beta_direct:.3f}, Mason beta {res['mason']['beta']:.3f}; ratio {ratio}")
         for d in res["direct"]:
             print(f"   w={d['omega']:.3g} G'={d['G_storage']:.4g} G''={d['G_loss']:.4g} res={d['residual']:.2g}")
-        ax.loglog(om, [d["G_storage"] for d in res["direct"]], "o-", color="C0", label="G' (ripening)")
+        pos = np.ma.masked_less_equal  # a negative G' (noise-dominated) cannot be drawn on log axes
+        ax.loglog(om, pos([d["G_storage"] for d in res["direct"]], 0), "o-", color="C0", label="G' (ripening)")
         ax.loglog(om, [abs(d["G_loss"]) for d in res["direct"]], "s-", color="C1", label="|G''| (ripening)")
-        ax.loglog(om, [d["G_storage"] for d in res["frozen"]], "o", mfc="none", color="C0", label="G' (no ripening)")
+        ax.loglog(
+            om, pos([d["G_storage"] for d in res["frozen"]], 0), "o", mfc="none", color="C0", label="G' (no ripening)"
+        )
         ax.loglog(
             om, [abs(d["G_loss"]) for d in res["frozen"]], "s", mfc="none", color="C1", label="|G''| (no ripening)"
         )
@@ -167,7 +178,14 @@ def main() -> None:
         ax.set(
             xlabel=r"$\omega$", ylabel=r"modulus ($\epsilon/\mathrm{length}^3$)", title=f"xi = {xi:g}, N = {len(aged)}"
         )
-        ax.legend(fontsize=6, frameon=False)
+        ax.legend(fontsize=6, frameon=False, loc="upper left")
+        ins = ax.inset_axes([0.62, 0.1, 0.34, 0.3])
+        for key, mk, lab in (("sweep", "o-", "ripening"), ("sweep_frozen", "s--", "no ripening")):
+            ins.semilogx([d["gamma0"] for d in res[key]], [d["G_storage"] for d in res[key]], mk, ms=3, label=lab)
+        ins.set_title(f"G' vs amplitude at omega = {c['sweep_omega']:.2g}", fontsize=6)
+        ins.tick_params(labelsize=5)
+        ins.set_ylim(bottom=0)
+        ins.legend(fontsize=5, frameon=False)
     fig.tight_layout()
     Path(args.out).mkdir(parents=True, exist_ok=True)
     fig.savefig(Path(args.out) / "rheology_oscillatory.png", dpi=120)
