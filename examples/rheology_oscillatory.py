@@ -144,7 +144,8 @@ def main() -> None:
         beta_direct = fit_power_law(om, Gd, decades=None).exponent
         res["beta_direct"] = beta_direct  # over all omegas
         low = om <= 1.0 + 1e-9
-        res["beta_direct_low"] = fit_power_law(om[low], Gd[low], decades=None).exponent  # the low-frequency decade
+        # the low-frequency decade
+        res["beta_direct_low"] = fit_power_law(om[low], Gd[low], decades=None).exponent if low.sum() > 1 else None
         mlow = (om_m >= om[low].min()) & (om_m <= 1.0)
         res["beta_mason_low"] = fit_power_law(om_m[mlow], G_m[mlow], decades=None).exponent if mlow.sum() > 1 else None
         # ratio direct / Mason at the omegas both cover
