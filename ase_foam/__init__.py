@@ -8,6 +8,8 @@ The pipeline, one concept a module:
 - :mod:`ase_foam.calculator` the ASE Calculator, a thin adapter to the kernels
 - :mod:`ase_foam.build`      Weibull radii, random foams
 - :mod:`ase_foam.stability`  lambda_max and explicit step limits
+- :mod:`ase_foam.shear`      Lees-Edwards shear of the dynamics, quasistatic shear, lock-in G', G''
+- :mod:`ase_foam.elasticity` static G, B and G*(omega) by linear response (Hessian)
 """
 
 from .build import foam_from_positions, random_foam, weibull_radii
