@@ -179,7 +179,8 @@ class RipeningDynamics(MolecularDynamics):
         if integrator == "auto":
             from .autoselect import choose_integrator
 
-            self.auto_choice = choose_integrator(xi, len(atoms), rtol, methods=tuple(I.METHODS))
+            methods = tuple(I.METHODS) if shear is None else ("euler", "heun", "rk4")  # the sheared loop's
+            self.auto_choice = choose_integrator(xi, len(atoms), rtol, methods=methods)
             integrator = self.auto_choice.method
             dt = self.auto_choice.dt if dt is None else dt
             rtol = self.auto_choice.rtol or rtol
@@ -881,6 +882,8 @@ def make_ripening(
             atol = choice.rtol if atol is None else atol
         else:
             rtol = choice.rtol or rtol
+    if integrator == "implicit" and kwargs.get("shear") is not None:
+        raise ValueError("integrator='implicit' (ImplicitRipening) has no shear; use euler, heun or rk4")
     if integrator == "implicit":
         keep = ("alpha", "b_mf", "trajectory", "logfile", "frame_dt", "properties", "min_bubbles", "append_trajectory")
         if not kwargs.get("ripening", True):

@@ -208,3 +208,22 @@ def test_bad_cells_and_integrators_are_refused(jammed2d):
     a3.set_cell(cell, scale_atoms=False)
     with pytest.raises(FoamInputError, match="shear plane is xy"):
         QuasistaticShear(a3, SteadyShear(1e-3))
+
+
+def test_quasistatic_shear_with_ripening_conserves_volume(jammed2d):
+    a = jammed2d.copy()
+    v0 = np.sum(np.pi * a.arrays["radii"] ** 2)
+    qs = QuasistaticShear(a, SteadyShear(1e-3), ripening=True, dt=0.5, fmax=1e-10)
+    qs.run(4)
+    assert qs.time == pytest.approx(2.0) and a.info["shear_strain"] == pytest.approx(2e-3)
+    assert np.sum(qs.vol) == pytest.approx(v0, rel=1e-12)
+    assert np.abs(a.get_forces()).max() < 1e-9
+
+
+def test_auto_and_implicit_choices_respect_shear(jammed2d):
+    from ase_foam.dynamics import make_ripening
+
+    dyn = RipeningDynamics(jammed2d.copy(), xi=0.1, integrator="auto", shear=SteadyShear(1e-3))
+    assert dyn.integrator in S.SHEAR_INTEGRATORS
+    with pytest.raises(ValueError, match="no shear"):
+        make_ripening(jammed2d.copy(), xi=0.1, integrator="implicit", shear=SteadyShear(1e-3))
