@@ -653,6 +653,7 @@ class StressRecorder:
         self.strain: list[float] = []
         self.stress: list[np.ndarray] = []
         self.energy: list[float] = []
+        self.mean_radius: list[float] = []
 
     def __call__(self) -> None:
         atoms = self.dyn.atoms
@@ -660,6 +661,8 @@ class StressRecorder:
         self.strain.append(float(atoms.info.get("shear_strain", 0.0)))
         self.stress.append(atoms.get_stress())
         self.energy.append(float(atoms.get_potential_energy()))
+        # a ripening foam coarsens: stresses scale as eps / <a>^d, so keep <a> to rescale them
+        self.mean_radius.append(float(np.mean(atoms.arrays["radii"])))
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {
@@ -667,6 +670,7 @@ class StressRecorder:
             "strain": np.array(self.strain),
             "stress": np.array(self.stress).reshape(-1, 6),
             "energy": np.array(self.energy),
+            "mean_radius": np.array(self.mean_radius),
         }
 
 

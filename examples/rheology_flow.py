@@ -67,7 +67,11 @@ def steady(state, xi, rate, strain, ripening):
     dyn.run(n_steps)
     r = rec.arrays()
     half = r["strain"] >= 0.5 * strain
+    a0 = float(np.mean(state.arrays["radii"]))
+    # stress in units of eps / <a>^3 of the moment, relative to the start: removes plain coarsening
+    scaled = r["stress"][half, 5] * (r["mean_radius"][half] / a0) ** 3
     return dict(rate=rate, ripening=ripening, strain=strain, sigma=float(np.mean(r["stress"][half, 5])),
+                sigma_scaled=float(np.mean(scaled)), mean_radius_end=float(r["mean_radius"][-1]), mean_radius_start=a0,
                 sigma_sem=float(np.std(r["stress"][half, 5]) / np.sqrt(max(half.sum() / 20, 1))),
                 pressure=float(-np.mean(r["stress"][half, :3].sum(axis=1)) / 3), n_end=len(atoms),
                 wall_s=time.perf_counter() - w0, stop=dyn.stop_reason,
@@ -99,7 +103,10 @@ def main() -> None:
             out["runs"].append(steady(state, xi, rate, ripen_strain, True))
         for r in out["runs"][-2:]:
             if r["rate"] == rate:
-                print(f"rate {rate:g} ripening={r['ripening']}: sigma_xy = {r['sigma']:.4g} ({r['wall_s']:.1f} s)")
+                print(
+                    f"rate {rate:g} ripening={r['ripening']}: sigma_xy = {r['sigma']:.4g}, "
+                    f"x (<a>/<a>_0)^3: {r['sigma_scaled']:.4g} ({r['wall_s']:.1f} s)"
+                )
     off = [r for r in out["runs"] if not r["ripening"]]
     rates = np.array([r["rate"] for r in off])
     sig = np.array([r["sigma"] for r in off])
