@@ -165,6 +165,9 @@ def main() -> None:
         ax1.loglog(
             [xi * r["rate"] for r in rr], [r["sigma"] for r in rr], mk + "-", label=f"ripening {'on' if rip else 'off'}"
         )
+    rr = [r for r in out["runs"] if r["ripening"]]
+    ax1.loglog([xi * r["rate"] for r in rr], [r["sigma_scaled"] for r in rr], "s:", mfc="none", color="C1",
+               label=r"ripening on $\times (\langle a\rangle/\langle a\rangle_0)^3$")  # fmt: skip
     ax1.axhline(out["quasistatic_shear"]["sigma"], color="gray", ls=":", label="quasistatic shear")
     hbf = out["herschel_bulkley"]
     if "sigma_y" in hbf:
