@@ -72,7 +72,12 @@ def oscillate(state, xi, omega, gamma0, periods, ripening, dt):
     r = rec.arrays()
     keep = r["t"] >= t0 + period  # drop the first period (transient)
     li = lock_in(r["t"][keep], r["stress"][keep, 5], gamma0, omega, -omega * t0)
-    return dict(omega=omega, gamma0=gamma0, ripening=ripening, G_storage=li.G_storage, G_loss=li.G_loss,
+    # the same in units of eps / <a>(t)^3 relative to the start: removes the plain coarsening of a ripening run
+    a0 = float(np.mean(state.arrays["radii"]))
+    scaled = r["stress"][keep, 5] * (r["mean_radius"][keep] / a0) ** 3
+    ls = lock_in(r["t"][keep], scaled, gamma0, omega, -omega * t0)
+    return dict(G_storage_scaled=ls.G_storage, G_loss_scaled=ls.G_loss, G_abs_scaled=ls.G_abs,
+                mean_radius_growth=float(r["mean_radius"][-1] / a0),omega=omega, gamma0=gamma0, ripening=ripening, G_storage=li.G_storage, G_loss=li.G_loss,
                 G_abs=li.G_abs, phase_deg=li.phase_deg, residual=li.residual, wall_s=wall,
                 steps=int(dyn.nsteps - atoms.info.get("step", 0) * 0), stop=dyn.stop_reason)  # fmt: skip
 
@@ -157,12 +162,18 @@ def main() -> None:
         res["ratio_direct_over_mason_with_mean_radius"] = ratio_a.tolist()
         res["effective_3pi"] = (3 * np.pi / ratio_a**2).tolist()
         out["xi"][f"{xi:g}"] = res
+        Gs = np.array([d["G_abs_scaled"] for d in res["direct"]])
+        res["beta_direct_low_scaled"] = (
+            fit_power_law(om[low], Gs[low], decades=None).exponent if low.sum() > 1 else None
+        )
         print(f"xi={xi:g}: beta direct {beta_direct:.3f}, Mason beta {res['mason']['beta']:.3f}; ratio {ratio}")
         for d in res["direct"]:
             print(f"   w={d['omega']:.3g} G'={d['G_storage']:.4g} G''={d['G_loss']:.4g} res={d['residual']:.2g}")
         pos = np.ma.masked_less_equal  # a negative G' (noise-dominated) cannot be drawn on log axes
         ax.loglog(om, pos([d["G_storage"] for d in res["direct"]], 0), "o-", color="C0", label="G' (ripening)")
         ax.loglog(om, [abs(d["G_loss"]) for d in res["direct"]], "s-", color="C1", label="|G''| (ripening)")
+        ax.loglog(om, pos([d["G_storage_scaled"] for d in res["direct"]], 0), "o:", color="C2", ms=3,
+                  label=r"G' (ripening) $\times (\langle a\rangle/\langle a\rangle_0)^3$")  # fmt: skip
         ax.loglog(
             om, pos([d["G_storage"] for d in res["frozen"]], 0), "o", mfc="none", color="C0", label="G' (no ripening)"
         )
