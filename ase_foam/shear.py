@@ -12,10 +12,11 @@ This is the form in which the drag does no work on a bubble that moves with
 the flow, so a foam sheared infinitely slowly (xi gamma_dot -> 0) follows its
 energy minimum and the only stress is the contact stress; it is the form of
 the linear-response theory of :func:`ase_foam.elasticity.dynamic_moduli`, with
-which the oscillatory response is checked. (The "affine-deformation form",
-positions rescaled with the cell and the drag on the total velocity, drags
-bubbles back against the flow and is not Galilean-consistent with
-Lees-Edwards images.)
+which the oscillatory response is checked. It is the "affine-deformation
+form" (cell deformed, positions mapped affinely with it, drag on the
+non-affine motion; step for step the same for Euler under steady shear). Drag on the total velocity with
+only the images moving would give a bubble and its image, whose velocities
+differ by gamma_dot L_y, different drags: not Lees-Edwards periodic.
 
 Lees-Edwards as a tilting cell
 ------------------------------
@@ -115,23 +116,42 @@ def _finite(name: str, value: float) -> float:
 
 
 class SteadyShear(ShearProtocol):
-    """gamma(t) = rate (t - t_start) for t >= t_start (constant shear rate, any sign)."""
+    """Steady shear: gamma(t) = rate (t - t_start) for t >= t_start, 0 before.
+
+    Parameters
+    ----------
+    rate : float
+        Shear rate gamma_dot (any sign; 0 is allowed and shears nothing).
+    t_start : float
+        Time at which the shear starts (simulated time of the run).
+    """
 
     kind = "steady"
 
     def __init__(self, rate: float, t_start: float = 0.0):
-        self.rate_ = _finite("rate", rate)
+        self.gamma_dot = _finite("rate", rate)
         self.t_start = _finite("t_start", t_start)
 
     def sprm(self) -> np.ndarray:
-        return np.array([STEADY, self.rate_, self.t_start, 0.0])
+        return np.array([STEADY, self.gamma_dot, self.t_start, 0.0])
 
     def todict(self) -> dict:
-        return {"kind": self.kind, "rate": self.rate_, "t_start": self.t_start}
+        return {"kind": self.kind, "rate": self.gamma_dot, "t_start": self.t_start}
 
 
 class OscillatoryShear(ShearProtocol):
-    """gamma(t) = gamma0 sin(omega t + phase): small-amplitude oscillatory shear."""
+    """Oscillatory shear: gamma(t) = gamma0 sin(omega t + phase).
+
+    Parameters
+    ----------
+    gamma0 : float
+        Strain amplitude (>= 0).
+    omega : float
+        Angular frequency (> 0).
+    phase : float
+        Phase at t = 0; ``-omega t0`` makes a run that starts at time t0
+        start unstrained.
+    """
 
     kind = "oscillatory"
 
