@@ -14,9 +14,10 @@ energy minimum and the only stress is the contact stress; it is the form of
 the linear-response theory of :func:`ase_foam.elasticity.dynamic_moduli`, with
 which the oscillatory response is checked. It is the "affine-deformation
 form" (cell deformed, positions mapped affinely with it, drag on the
-non-affine motion; step for step the same for Euler under steady shear). Drag on the total velocity with
-only the images moving would give a bubble and its image, whose velocities
-differ by gamma_dot L_y, different drags: not Lees-Edwards periodic.
+non-affine motion; step for step the same for Euler under steady shear).
+Drag on the total velocity with only the images moving would give a bubble
+and its image, whose velocities differ by gamma_dot L_y, different drags:
+not Lees-Edwards periodic.
 
 Lees-Edwards as a tilting cell
 ------------------------------
