@@ -870,6 +870,11 @@ def make_ripening(
     (:mod:`ase_foam.autoselect`); anything else is a :class:`RipeningDynamics`
     integrator.
     """
+    if kwargs.get("shear") is not None:
+        # ImplicitRipening has no shear; "auto" then chooses among the sheared loop's methods
+        if integrator in ("implicit", "bdf2"):
+            raise ValueError(f"integrator={integrator!r} (ImplicitRipening) has no shear; use euler, heun or rk4")
+        return RipeningDynamics(atoms, xi=xi, integrator=integrator, rtol=rtol, **kwargs)
     if integrator == "auto":
         from .autoselect import choose_integrator
 
@@ -882,8 +887,6 @@ def make_ripening(
             atol = choice.rtol if atol is None else atol
         else:
             rtol = choice.rtol or rtol
-    if integrator == "implicit" and kwargs.get("shear") is not None:
-        raise ValueError("integrator='implicit' (ImplicitRipening) has no shear; use euler, heun or rk4")
     if integrator == "implicit":
         keep = ("alpha", "b_mf", "trajectory", "logfile", "frame_dt", "properties", "min_bubbles", "append_trajectory")
         if not kwargs.get("ripening", True):

@@ -227,3 +227,10 @@ def test_auto_and_implicit_choices_respect_shear(jammed2d):
     assert dyn.integrator in S.SHEAR_INTEGRATORS
     with pytest.raises(ValueError, match="no shear"):
         make_ripening(jammed2d.copy(), xi=0.1, integrator="implicit", shear=SteadyShear(1e-3))
+
+
+def test_make_ripening_with_shear(jammed2d):
+    from ase_foam.dynamics import make_ripening
+
+    dyn = make_ripening(jammed2d.copy(), xi=0.1, integrator="auto", shear=SteadyShear(1e-3))
+    assert isinstance(dyn, RipeningDynamics) and dyn.integrator in S.SHEAR_INTEGRATORS and dyn.shear is not None
