@@ -234,3 +234,20 @@ def test_make_ripening_with_shear(jammed2d):
 
     dyn = make_ripening(jammed2d.copy(), xi=0.1, integrator="auto", shear=SteadyShear(1e-3))
     assert isinstance(dyn, RipeningDynamics) and dyn.integrator in S.SHEAR_INTEGRATORS and dyn.shear is not None
+
+
+def test_observers_see_the_current_sheared_cell(jammed2d):
+    atoms = jammed2d.copy()
+    dyn = RipeningDynamics(atoms, xi=0.1, dt=0.01, shear=SteadyShear(0.2))
+    seen = []
+
+    def check():
+        fresh = atoms.copy()
+        fresh.calc = BubbleCalculator()
+        seen.append((atoms.get_stress()[5], fresh.get_stress()[5], atoms.cell[1, 0], atoms.get_potential_energy()))
+
+    dyn.attach(check, interval=25)
+    dyn.run(200)
+    assert len(seen) >= 8 and len({round(s[2], 12) for s in seen}) == len(seen)  # the cell tilts between calls
+    for via_dyn, fresh, _, _ in seen:
+        assert via_dyn == pytest.approx(fresh, rel=1e-10, abs=1e-15)
