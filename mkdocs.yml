@@ -12,6 +12,7 @@ nav:
   - Protocols: protocols.md
   - Integrators, speed and accuracy: integrators.md
   - Analysis: analysis.md
+  - Rheology and shear: rheology.md
   - Command line: cli.md
   - ASE, MDAnalysis and OVITO: ecosystem.md
   - The paper at its scale: paper.md
