@@ -234,15 +234,25 @@ class BubbleCalculator(Calculator):
         """
         atoms = self.atoms
         cached = getattr(self, "_validated", None)
-        if cached is None or set(system_changes) - {"positions"} or cached[0] != len(atoms):
+        radii = atoms.arrays.get(RADII)
+        # what was validated is compared with what is here, not taken from system_changes alone: a
+        # dynamics may hand the calculator its own up-to-date copy (new cell, new radii) as unchanged
+        if (
+            cached is None
+            or set(system_changes) - {"positions"}
+            or cached[0] != len(atoms)
+            or not np.array_equal(cached[3], atoms.cell.array)
+            or radii is None
+            or not np.array_equal(cached[4], radii)
+            or not np.array_equal(cached[5], atoms.pbc)
+        ):
             st = self.state(atoms)
             a = st.radii
             top = float(np.sum(np.partition(a, len(a) - 2)[-2:])) if len(a) > 1 else 0.0
-            self._validated = (len(atoms), st.box, top)
+            self._validated = (len(atoms), st.box, top, atoms.cell.array.copy(), a.copy(), atoms.pbc.copy())
             return st
-        _, box, top = cached
+        box, top = cached[1], cached[2]
         pos = np.ascontiguousarray(atoms.positions, dtype=np.float64)
-        radii = atoms.arrays[RADII]
         check_positions(pos, box.dim, radii)
         if box.dim == 2:
             pos = pos.copy()

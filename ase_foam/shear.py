@@ -535,11 +535,6 @@ class ShearDrive:
         atoms.set_cell(self.H.copy(), scale_atoms=False)
         atoms.info["shear_strain"] = self.strain(t)
         atoms.info["shear_rate"] = self.protocol.rate(t)
-        # The dynamics then hands the calculator a copy of these atoms as "up to date", so ASE's
-        # check_state sees no cell change: a calculator that caches its validated box must drop it.
-        calc = atoms.calc
-        if calc is not None and getattr(calc, "_validated", None) is not None:
-            calc._validated = None
 
     def todict(self) -> dict:
         return {**self.protocol.todict(), "t_origin": float(self.geo[G_T0]), "tilt_origin": float(self.geo[G_TILT0])}
