@@ -51,7 +51,7 @@ def rows(scale: str) -> list[dict]:
 
 def table(records: list[dict]) -> list[str]:
     lines = [
-        "| run | status | t reached | bubbles left | stop | wall time (min) |",
+        "| run | status | t reached | bubbles left | stop | wall time of the last attempt (min) |",
         "|---|---|---|---|---|---|",
     ]
     for r in records:
