@@ -442,16 +442,18 @@ def auto_section() -> None:
         "errors are below `rtol` and whose long-run observables agree with the paper's Euler within the seed "
         "error bars, at the nearest measured xi:",
         "",
-        "| xi | rtol | chosen | dt | why |",
-        "|---|---|---|---|---|",
+        "| xi | N | rtol | chosen | dt | why |",
+        "|---|---|---|---|---|---|",
     ]
     for xi in sorted({r["xi"] for r in rules["rules"]}):
-        for rtol in (1e-3, 1e-5):
-            c = choose_integrator(xi, rules.get("n", 1000), rtol, rules=rules)
-            lines.append(
-                f"| {xi:g} | {rtol:g} | {c.method}{f' (rtol {c.rtol:g})' if c.rtol else ''} | "
-                f"{fmt(c.dt)} | {c.reason} |"
-            )
+        sizes = sorted({r.get("n", rules.get("n", 1000)) for r in rules["rules"] if r["xi"] == xi})
+        for n in sizes:
+            for rtol in (1e-3, 1e-5):
+                c = choose_integrator(xi, n, rtol, rules=rules)
+                lines.append(
+                    f"| {xi:g} | {n} | {rtol:g} | {c.method}{f' (rtol {c.rtol:g})' if c.rtol else ''} | "
+                    f"{fmt(c.dt)} | {c.reason} |"
+                )
     path = HERE.parent / "docs" / "integrators.md"
     text = path.read_text()
     start, end = "<!-- auto:start -->", "<!-- auto:end -->"
