@@ -10,9 +10,9 @@ against the paper's Euler. That table ships as
 ``ase_foam/data/integrator_rules.json``; docs/integrators.md charts it.
 
 :func:`choose_integrator` takes the measurements at the xi nearest (in log)
-to the requested one (and, where records of several sizes exist, the
-size nearest to the foam's: ``benchmarks/regime_speed.py rules`` adds N = 1000
-records judged on 4-seed statistics), keeps the runs that were stable, whose long-run
+to the requested one (records of several sizes compare by cost per bubble:
+``benchmarks/regime_speed.py rules`` adds N = 1000 records judged on 4-seed
+statistics), keeps the runs that were stable, whose long-run
 observables agree with the paper's Euler within the seed-to-seed error bars,
 and whose errors are all below ``rtol``, and returns the cheapest. If none
 qualifies it returns the paper's choice (explicit Euler, dt = xi/10 or
@@ -72,11 +72,8 @@ def choose_integrator(
         return Choice("euler", paper_dt(xi), None, "no speed-accuracy measurements installed: the paper's Euler")
     xis = sorted({r["xi"] for r in table})
     near = min(xis, key=lambda x: abs(math.log10(x) - math.log10(xi)))
-    # records measured at several sizes: costs compare only within one size, the nearest to n
+    # records measured at several sizes compare by cost per bubble (every method's cost is linear in N)
     size = (rules or load_rules()).get("n", 1000)
-    sizes = sorted({r.get("n", size) for r in table if r["xi"] == near})
-    n_near = min(sizes, key=lambda m: abs(math.log10(m) - math.log10(max(n, 1))))
-    table = [r for r in table if r["xi"] != near or r.get("n", size) == n_near]
     candidates = []
     for r in table:
         if r["xi"] != near or not r.get("stable") or not r.get("within_error_bars"):
@@ -87,19 +84,25 @@ def choose_integrator(
         if not errors or max(errors) > rtol:
             continue
         cost = r.get("wall_per_time") or r.get("evals_per_time")
-        candidates.append((cost, r))
+        candidates.append((cost / r.get("n", size) if cost else cost, r))
     if not candidates:
         return fallback
     cost, best = min(candidates, key=lambda c: c[0])
     dt = best["dt_over_paper"] * paper_dt(xi) if best.get("dt_over_paper") else None
-    base = [r for r in table if r["xi"] == near and r["method"] == "euler" and r.get("dt_over_paper") == 1.0]
+    n_best = best.get("n", size)
+    base = [
+        r
+        for r in table
+        if r["xi"] == near and r["method"] == "euler" and r.get("dt_over_paper") == 1.0 and r.get("n", size) == n_best
+    ]
     speedup = ""
     if base and cost:
+        cost = best.get("wall_per_time") or best.get("evals_per_time")
         ref_cost = base[0].get("wall_per_time") or base[0].get("evals_per_time")
         speedup = f", {ref_cost / cost:.1f}x cheaper than the paper's Euler"
     worst = max(e for e in (best.get("short_horizon"), best.get("statistics_error")) if e is not None)
     reason = (
-        f"measured at xi = {near:g} (N = {best.get('n', size)}): errors <= {worst:.2g} "
+        f"measured at xi = {near:g} (N = {n_best}): errors <= {worst:.2g} "
         f"(target rtol = {rtol:g}) and long-run observables within the seed error bars{speedup}"
     )
     return Choice(best["method"], dt, best.get("rtol"), reason)

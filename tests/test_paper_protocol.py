@@ -25,25 +25,28 @@ def test_fit_runs_gives_each_seed_its_exponent_over_the_common_window():
     assert per_seed.mean() == pytest.approx(fit.exponent, abs=0.15)
 
 
-def test_auto_compares_costs_within_the_nearest_measured_size():
-    rules = {
-        "n": 250,
-        "rules": [
-            dict(xi=1e-3, method="euler", dt_over_paper=1.0, rtol=None, wall_per_time=1.0, short_horizon=1e-7,
-                 statistics_error=1e-7, within_error_bars=True, stable=True),
-            dict(xi=1e-3, method="euler", dt_over_paper=2.0, rtol=None, wall_per_time=0.5, short_horizon=1e-6,
-                 statistics_error=1e-6, within_error_bars=True, stable=True),
-            dict(xi=1e-3, n=1000, method="euler", dt_over_paper=1.0, rtol=None, wall_per_time=4.0,
-                 short_horizon=1e-7, statistics_error=None, within_error_bars=True, stable=True),
-            dict(xi=1e-3, n=1000, method="implicit", dt_over_paper=None, rtol=3e-4, wall_per_time=1.0,
-                 short_horizon=1e-4, statistics_error=None, within_error_bars=True, stable=True),
-        ],
-    }  # fmt: skip
-    small = choose_integrator(1e-3, 300, 1e-3, rules=rules)
-    large = choose_integrator(1e-3, 2000, 1e-3, rules=rules)
-    assert (small.method, small.dt) == ("euler", pytest.approx(2e-4))  # the N = 250 table: Euler at 2x
-    assert large.method == "implicit" and large.rtol == 3e-4  # the N = 1000 table: the 1.0 is not the 0.5 of N = 250
-    assert "N = 1000" in large.reason and "4.0x cheaper" in large.reason
+def test_auto_compares_records_of_several_sizes_by_cost_per_bubble():
+    def rules(implicit_wall):
+        return {
+            "n": 250,
+            "rules": [
+                dict(xi=1e-3, method="euler", dt_over_paper=1.0, rtol=None, wall_per_time=1.0, short_horizon=1e-7,
+                     statistics_error=1e-7, within_error_bars=True, stable=True),
+                dict(xi=1e-3, method="euler", dt_over_paper=2.0, rtol=None, wall_per_time=0.5, short_horizon=1e-6,
+                     statistics_error=1e-6, within_error_bars=True, stable=True),
+                dict(xi=1e-3, n=1000, method="euler", dt_over_paper=1.0, rtol=None, wall_per_time=4.0,
+                     short_horizon=1e-7, statistics_error=None, within_error_bars=True, stable=True),
+                dict(xi=1e-3, n=1000, method="implicit", dt_over_paper=None, rtol=3e-4, wall_per_time=implicit_wall,
+                     short_horizon=1e-4, statistics_error=None, within_error_bars=True, stable=True),
+            ],
+        }  # fmt: skip
+
+    cheap = choose_integrator(1e-3, 300, 1e-3, rules=rules(1.0))  # 1e-3 per bubble against Euler@2x's 2e-3
+    assert cheap.method == "implicit" and cheap.rtol == 3e-4
+    assert "N = 1000" in cheap.reason and "4.0x cheaper" in cheap.reason  # against the paper's Euler at its own N
+    dear = choose_integrator(1e-3, 3000, 1e-3, rules=rules(3.0))  # 3e-3 per bubble: Euler at 2x wins
+    assert (dear.method, dear.dt) == ("euler", pytest.approx(2e-4))
+    assert "N = 250" in dear.reason and "2.0x cheaper" in dear.reason
 
 
 def test_make_ripening_knows_bdf2():
