@@ -143,7 +143,7 @@ def timing(n: int, t_end: float, only: list[str] | None = None, t_start: float =
     """
     out = {}
     pairs = {"qr": ("qr-fire", ["qr-fire+cg"], t_end)}
-    pairs["xi=0.001"] = ("euler-0.001", ["implicit-0.001", "bdf2-0.001"], t_end)
+    pairs["xi=0.001"] = ("euler-0.001", ["implicit-0.001", "bdf2-0.001@5e-4", "bdf2-0.001"], t_end)
     pairs["xi=0.0001"] = ("euler-0.0001", ["implicit-0.0001", "bdf2-0.0001"], max(t_end / 4, 1.0))
     for name, (old, news, span) in pairs.items():
         if only and name not in only:
@@ -374,6 +374,7 @@ def stats(n: int, seeds: list[int], t_qr: float, t_xi: float, only: list[str] | 
         pairs[f"xi={xi:g}, atol=1e-3"] = (f"euler-{xi:g}", f"implicit-{xi:g}@1e-3", t_xi)
         pairs[f"xi={xi:g}, BDF2"] = (f"euler-{xi:g}", f"bdf2-{xi:g}", t_xi)
         pairs[f"xi={xi:g}, BDF2, solves to atol/2"] = (f"euler-{xi:g}", f"bdf2-{xi:g}@3e-4r0.5", t_xi)
+        pairs[f"xi={xi:g}, BDF2, atol=5e-4"] = (f"euler-{xi:g}", f"bdf2-{xi:g}@5e-4", t_xi)
     for name, (old, new, t_max) in pairs.items():
         if only and name not in only:
             continue
@@ -469,6 +470,7 @@ def rules(data: dict) -> list[dict]:
             (f"euler-{xi:g}", "euler", 1.0, None, True),
             (f"implicit-{xi:g}", "implicit", None, ATOL, stats.get(name, {}).get("all_agree")),
             (f"bdf2-{xi:g}", "bdf2", None, ATOL, stats.get(f"{name}, BDF2", {}).get("all_agree")),
+            (f"bdf2-{xi:g}@5e-4", "bdf2", None, 5e-4, stats.get(f"{name}, BDF2, atol=5e-4", {}).get("all_agree")),
         ]
         for protocol, method, dt_over_paper, rtol, agree in entries:
             if protocol not in timing or agree is None:
