@@ -366,6 +366,15 @@ def regime_section(lines):
         lines.append("")
     st = d.get("stats")
     if st:
+        lines += [
+            "In the statistics tables, *within 2 s.e.* compares seed means (4 seeds each); the energy-drop "
+            "distributions are compared by the two-sample KS statistic with a seed-level permutation test (every "
+            "split of the 8 runs into 4 + 4, 35 splits, so the smallest possible p is 0.029): the pooled KS p-value "
+            "treats drops within a run as independent and runs as alike, and two ensembles of one method at two "
+            "solve tolerances already give pooled p = 0.03. The permutation test is honest about the seeds and has "
+            "little power with four of them.",
+            "",
+        ]
         for name, rec in st.items():
             if not isinstance(rec, dict) or "table" not in rec:
                 continue

@@ -161,9 +161,10 @@ def test_auto_chooses_the_implicit_method_where_it_was_measured_to_win(minimum3d
     from ase_foam.dynamics import make_ripening
 
     choice = choose_integrator(1e-4, 1000, 1e-3)
-    assert choice.method == "implicit" and choice.rtol is not None
+    assert choice.method in ("implicit", "bdf2") and choice.rtol is not None
     dyn = make_ripening(fresh(minimum3d), xi=1e-4, integrator="auto")
     assert isinstance(dyn, ImplicitRipening) and dyn.atol == choice.rtol
+    assert dyn.order == (2 if choice.method == "bdf2" else 1)
     assert isinstance(make_ripening(fresh(minimum3d), xi=1e-2, integrator="auto"), RipeningDynamics)
     # RipeningDynamics itself never becomes implicit: 'auto' there picks among its own methods
     assert RipeningDynamics(fresh(minimum3d), xi=1e-4, integrator="auto").integrator != "implicit"
