@@ -64,6 +64,34 @@ def table(records: list[dict]) -> list[str]:
     return lines
 
 
+def figures(scale: str, numbers: dict) -> list[str]:
+    """Each figure made at this scale with its numbers beside the paper's."""
+    from make_gallery import CAPTIONS
+
+    lines = []
+    for name, (title, caption) in CAPTIONS.items():
+        png = HERE.parent / "docs" / "img" / scale / f"{name}.png"
+        if not png.exists():
+            continue
+        lines += [f"#### {title}", "", caption, "", f"![{title}](img/{scale}/{name}.png)", ""]
+        rows = numbers.get(name, {})
+        if rows:
+            lines += [f"| quantity | ours ({scale}) | paper |", "|---|---|---|"]
+            for key, v in rows.items():
+                ours = v["ours"]
+                ours = f"{ours:.3g}" if isinstance(ours, float) else str(ours)
+                lines.append(f"| {key} | {ours} | {v['paper']} |")
+            lines.append("")
+        lines += [f"Command: `python examples/{name}.py --scale {scale} --out docs/img/{scale}`", ""]
+    return lines
+
+
+def replace_between(text: str, marker: str, lines: list[str]) -> str:
+    start, end = f"<!-- {marker}:start -->", f"<!-- {marker}:end -->"
+    i, j = text.index(start) + len(start), text.index(end)
+    return text[:i] + "\n" + "\n".join(lines) + "\n" + text[j:]
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scale", choices=tuple(SCALES), default="paper")
@@ -76,10 +104,11 @@ def main(argv=None) -> None:
     if numbers.exists():
         shutil.copyfile(numbers, img / "numbers.json")
     page = HERE.parent / "docs" / "paper.md"
-    text = page.read_text()
-    start, end = "<!-- paper-status:start -->", "<!-- paper-status:end -->"
-    i, j = text.index(start) + len(start), text.index(end)
-    page.write_text(text[:i] + "\n" + "\n".join(table(records)) + "\n" + text[j:])
+    text = replace_between(page.read_text(), "paper-status", table(records))
+    if "<!-- paper-figures:start -->" in text:
+        made = json.loads((img / "numbers.json").read_text()) if (img / "numbers.json").exists() else {}
+        text = replace_between(text, "paper-figures", figures(a.scale, made))
+    page.write_text(text)
     print(f"wrote {page} and {img / 'status.json'}")
 
 
