@@ -330,7 +330,8 @@ def regime_section(lines):
         "(N = 1000, 3D, phi = 0.75, the same Weibull radii for every seed, FIRE-relaxed starts). Old = the "
         "paper's protocol: QR with FIRE 2.0 to 1e-10 after every ripening step (dt = 0.1); explicit Euler at "
         "dt = xi/10. New = QR with FIRE to 1e-5 then CG (`minimizer='fire+cg'`); `ImplicitRipening` "
-        "(adaptive backward Euler by minimisation, atol = 3e-4, its default, and 1e-3).",
+        "(adaptive backward Euler by minimisation, atol = 3e-4, its default, and 1e-3; `bdf2-`: the same at second "
+        "order, `order=2`, atol 3e-4 unless `@`; `r0.5`: solves to half the tolerance).",
         "",
     ]
     for part, title in (
@@ -417,6 +418,9 @@ def regime_section(lines):
         "bars (tables); atol = 1e-3 is cheaper but, at xi = 1e-3, lowers <z> and changes the drop "
         "distribution measurably: long steps damp the viscous lag as a smaller xi would. The gain is largest "
         "at the smallest xi, where Euler's step is smallest.",
+        "- **BDF2** (`order=2`): the same CG solve per step from a shifted reference; second order lets the steps "
+        "grow where the foam drifts smoothly (xi = 1e-3: 1.4x fewer sub-steps than backward Euler), and buys "
+        "nothing at xi = 1e-4, where avalanches set the steps. Its error is mostly the inexact solve.",
         "",
     ]
     dc = d.get("dt_convergence")
