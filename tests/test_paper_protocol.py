@@ -73,3 +73,34 @@ def test_cli_ripens_with_bdf2_and_resumes_it(tmp_path, monkeypatch):
     # switching back to backward Euler on resume is an override, recorded
     assert main(["ripen", "--resume", "run.traj", "--integrator", "implicit", "--t-end", "3", "--no-progress"]) == 0
     assert fio.read("run.traj", -1).info["dynamics"]["order"] == 1
+
+
+def test_gallery_gets_a_scales_column_once():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent.parent / "examples"))
+    from gallery_add_scale import add_column
+
+    page = "\n".join(
+        [
+            "## Fig. MSDs",
+            "![Fig. MSDs](img/fig_msds.png)",
+            "",
+            "| quantity | ours (laptop) | paper |",
+            "|---|---|---|",
+            "| a, xi=0.001 | 1.7 | 1.36 |",
+            "| b, xi=0.001 | 1.59 | 0.88 |",
+            "",
+            "Command: `...`",
+        ]
+    )
+    numbers = {"fig_msds": {"a, xi=0.001": {"ours": 1.66, "paper": 1.36}, "a, QR": {"ours": 1.32, "paper": 1.36}}}
+    once = add_column(page, "paper", numbers)
+    assert "| quantity | ours (laptop) | ours (paper) | paper |" in once
+    assert "| a, xi=0.001 | 1.7 | 1.66 | 1.36 |" in once and "| b, xi=0.001 | 1.59 | - | 0.88 |" in once
+    assert "| a, QR | - | 1.32 | 1.36 |" in once
+    numbers["fig_msds"]["a, xi=0.001"]["ours"] = 1.65
+    twice = add_column(once, "paper", numbers)
+    assert twice.count("ours (paper)") == 1 and "| a, xi=0.001 | 1.7 | 1.65 | 1.36 |" in twice
+    assert twice.count("| a, QR |") == 1
