@@ -260,22 +260,7 @@ class FoamTrajectory:
                 f"no frames in the window t in [{t_min}, {t_max}]; the run covers "
                 f"t = {self.times[0]:g} .. {self.times[-1]:g}"
             )
-
-        def take(a):
-            return None if a is None else a[idx]
-
-        return replace(
-            self,
-            times=self.times[idx],
-            alive=self.alive[idx],
-            positions=self.positions[idx],
-            radii=self.radii[idx],
-            energy=self.energy[idx],
-            cells=self.cells[idx],
-            stresses=take(self.stresses),
-            energies=take(self.energies),
-            coordination=take(self.coordination),
-        )
+        return self.take(idx)
 
     def coordination_numbers(self) -> np.ndarray:
         """(T, M) contacts per bubble (-1 where not alive); computed once from positions and radii."""
