@@ -917,8 +917,9 @@ def make_ripening(
         integrator, kwargs["order"] = "implicit", 2
     if integrator == "implicit":
         keep = ("alpha", "b_mf", "trajectory", "logfile", "frame_dt", "properties", "min_bubbles", "append_trajectory")
-        if not kwargs.get("ripening", True):
-            raise ValueError("integrator='implicit' always ripens; use RipeningDynamics for ripening=False")
+        if not kwargs.pop("ripening", True):
+            # no flux at all: volumes are constant to round-off, the steps are pure viscous relaxation
+            kwargs["alpha"] = 0.0
         if atol is not None:
             kwargs["atol"] = atol
         extra = ("atol", "stop_rule", "order")

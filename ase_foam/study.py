@@ -263,21 +263,23 @@ def _scramble(params: dict, folder: Path, source: Path) -> dict:
     import numpy as np
 
     from .calculator import BubbleCalculator
-    from .dynamics import RipeningDynamics
+    from .dynamics import make_ripening, resume_ripening
     from .io import count_frames, read
 
     traj = folder / "run.traj"
     t_end = float(params.get("t_end_after", params.get("t_end", 100.0)))
     if traj.exists() and count_frames(traj) > 0:
-        dyn = RipeningDynamics.resume(traj)
+        dyn = resume_ripening(traj)
     else:
         frames = read(source / "run.traj", ":")
         times = np.array([f.info["time"] for f in frames])
         atoms = frames[int(np.argmin(np.abs(times - float(params.get("at", times[-1])))))]
         atoms.calc = BubbleCalculator()
-        dyn = RipeningDynamics(
+        # the source run's integrator: at xi <= 1e-3 explicit Euler would take ~1e6 steps to t_end
+        dyn = make_ripening(
             atoms,
             xi=float(params["xi"]),
+            integrator=params.get("integrator", "euler"),
             ripening=bool(params.get("ripening_after", True)),
             frame_dt=float(params.get("frame_dt", 1.0)),
             trajectory=traj,

@@ -161,7 +161,7 @@ def _resumed(out: Path, overrides: dict, logfile, stability: str):
         if same_family and "xi" not in changed:
             kw.update(h_min=params.get("h_min"), h_max=params.get("h_max", 0.05))
         if not overrides.get("ripening", True):
-            raise ValueError("the implicit integrator always ripens; drop --no-ripening or choose another integrator")
+            kw["alpha"] = 0.0  # no flux: pure viscous relaxation, radii fixed
         steps = round(t0 / frame_dt)  # one step per frame
     else:
         keep_dt = same_family and not ({"xi", "integrator"} & set(changed))

@@ -168,3 +168,18 @@ def test_auto_chooses_the_implicit_method_where_it_was_measured_to_win(minimum3d
     assert isinstance(make_ripening(fresh(minimum3d), xi=1e-2, integrator="auto"), RipeningDynamics)
     # RipeningDynamics itself never becomes implicit: 'auto' there picks among its own methods
     assert RipeningDynamics(fresh(minimum3d), xi=1e-4, integrator="auto").integrator != "implicit"
+
+
+def test_implicit_without_ripening_relaxes_at_fixed_volumes(minimum3d):
+    from ase_foam.dynamics import make_ripening
+
+    atoms = fresh(minimum3d)
+    scramble(atoms, seed=3)
+    e0 = atoms.get_potential_energy()
+    vol0 = sphere_volume(atoms.get_array("radii"), 3)
+    dyn = make_ripening(atoms, xi=1e-4, integrator="implicit", ripening=False)
+    dyn.run_until(5.0)
+    assert len(atoms) == len(vol0)
+    np.testing.assert_allclose(sphere_volume(atoms.get_array("radii"), 3), vol0, rtol=1e-14)
+    assert atoms.get_potential_energy() < 0.1 * e0
+    assert dyn.todict()["alpha"] == 0.0

@@ -114,3 +114,22 @@ def test_study_from_toml_and_status(tmp_path):
     assert "2 pending" in again.status_text()
     with pytest.raises(ValueError, match="identical parameters"):
         Study([RunSpec("ripen", {"xi": 1}), RunSpec("ripen", {"xi": 1})], tmp_path / "d")
+
+
+def test_scramble_continues_with_the_source_runs_integrator(tmp_path):
+    base = {"n": 250, "radii_seed": 3, "frame_dt": 0.5, "xi": 1e-4, "seed": 0, "integrator": "implicit"}
+    source = tmp_path / "ripen"
+    execute_run({"protocol": "ripen", "params": {**base, "t_end": 2.0}}, str(source))
+    for ripening_after in (True, False):
+        folder = tmp_path / f"scramble-{ripening_after}"
+        params = {**base, "at": 1.0, "scramble_seed": 5, "ripening_after": ripening_after, "t_end_after": 3.0}
+        out = execute_run({"protocol": "scramble", "params": params}, str(folder), str(source))
+        assert out["status"] == "done", out
+        frames = fio.read(folder / "run.traj", ":")
+        dyn = frames[-1].info["dynamics"]
+        assert dyn["type"] == "implicit-ripening"
+        assert (dyn["alpha"] == 0.0) is (not ripening_after)
+        vols = [f.info["volumes"].sum() for f in frames]
+        np.testing.assert_allclose(vols, vols[0], rtol=1e-12)
+        if not ripening_after:
+            np.testing.assert_array_equal(frames[-1].get_array("radii"), frames[0].get_array("radii"))
