@@ -253,10 +253,17 @@ def _is(params: dict, folder: Path, source: Path) -> dict:
 
     out = inherent_structures(source / "run.traj", every=int(params.get("every", 10)), output=folder / "is.traj")
     (folder / "is.json").write_text(json.dumps({k: v.tolist() for k, v in out.items()}))
-    return {
-        "frames": len(out["time"]),
-        "mean_energy_per_bubble": float((out["U_IS"]).mean()) if len(out["U_IS"]) else None,
-    }
+    return {"frames": len(out["time"]), "mean_energy_per_bubble": _is_energy_per_bubble(folder)}
+
+
+def _is_energy_per_bubble(folder: Path) -> float | None:
+    """Mean U_IS / N over the quenched frames (U_IS in is.json is the total energy of each minimum)."""
+    from .io import read
+
+    frames = read(folder / "is.traj", ":")
+    if not frames:
+        return None
+    return float(sum(a.get_potential_energy() / len(a) for a in frames) / len(frames))
 
 
 def _scramble(params: dict, folder: Path, source: Path) -> dict:

@@ -62,6 +62,13 @@ def test_study_completes_reruns_do_nothing_and_failures_are_reported(tmp_path, c
     good = [s for s in by.values() if s is not bad]
     assert all(s["status"] == "done" for s in good), [s.get("error") for s in good]
     assert (study.directory / "summary.csv").exists()
+    quench = [s for s in good if s["protocol"] == "is"][0]
+    folder = study.directory / "runs" / quench["id"]
+    record = json.loads((folder / "is.json").read_text())
+    sizes = [len(a) for a in fio.read(folder / "is.traj", ":")]
+    before = np.mean(np.array(record["U"]) / sizes)  # per bubble, not the total U_IS
+    assert 0 < quench["mean_energy_per_bubble"] <= before
+    np.testing.assert_allclose(quench["mean_energy_per_bubble"], np.mean(np.array(record["U_IS"]) / sizes))
     attempts = {k: v.get("attempts") for k, v in by.items()}
     mtimes = {
         k: (study.directory / "runs" / k / "summary.json").stat().st_mtime for k in by if by[k]["status"] == "done"
