@@ -42,42 +42,89 @@ def _contact(r2, s, eps):
 
 
 @njit(cache=True)
+def _row_buffers(offsets, width):
+    """Scratch rows for the batched loops: ``width`` arrays as long as the longest list row."""
+    longest = 0
+    for i in range(offsets.shape[0] - 1):
+        longest = max(longest, offsets[i + 1] - offsets[i])
+    return np.empty((width, max(longest, 1)))
+
+
+@njit(cache=True, error_model="numpy")
 def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status):
-    """Total energy; ``forces`` (N, 3) is overwritten with the total force on each bubble."""
+    """Total energy; ``forces`` (N, 3) is overwritten with the total force on each bubble.
+
+    Each row of the list is done in three passes: gather the minimum-image
+    separations, then the arithmetic over the whole row with no branch or
+    indirection (so LLVM vectorises the square roots and divisions, which
+    bound a scalar loop), then scatter the forces. Whether a listed pair
+    touches is close to a coin toss, so the middle pass evaluates every
+    listed pair and a non-contact contributes exactly +0.0: forces and energy
+    are bit-identical to a loop that branches on contact.
+    """
     n = pos.shape[0]
     forces[:, :] = 0.0
+    buf = _row_buffers(offsets, 5)
+    bx, by, bz, bs, bg = buf[0], buf[1], buf[2], buf[3], buf[4]
     energy = 0.0
+    coincident = 0
     for i in range(n):
         xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
         ai = radii[i]
+        lo = offsets[i]
+        m = offsets[i + 1] - lo
+        for q in range(m):
+            j = partners[lo + q]
+            dx, dy, dz = min_image(xi - pos[j, 0], yi - pos[j, 1], zi - pos[j, 2], H, Hinv, ortho)
+            bx[q] = dx
+            by[q] = dy
+            bz[q] = dz
+            bs[q] = ai + radii[j]
+        for q in range(m):
+            r2 = bx[q] * bx[q] + by[q] * by[q] + bz[q] * bz[q]
+            s = bs[q]
+            r = np.sqrt(r2)
+            inv_sr = 1.0 / (s * r)
+            touch = (r2 < s * s) & (r2 > 0.0)
+            coincident += r2 == 0.0
+            ov = (s - r) * (r * inv_sr) if touch else 0.0
+            bs[q] = ov * ov  # the pair energy / (eps / 2)
+            bg[q] = eps * ov * inv_sr if touch else 0.0
         fxi = 0.0
         fyi = 0.0
         fzi = 0.0
-        for p in range(offsets[i], offsets[i + 1]):
-            j = partners[p]
-            dx, dy, dz = min_image(xi - pos[j, 0], yi - pos[j, 1], zi - pos[j, 2], H, Hinv, ortho)
-            s = ai + radii[j]
-            r2 = dx * dx + dy * dy + dz * dz
-            if r2 < s * s:
-                if r2 == 0.0:
-                    status[0] = i
-                    status[1] = j
-                    continue
-                e, g = _contact(r2, s, eps)
-                energy += e
-                fx = g * dx
-                fy = g * dy
-                fz = g * dz
-                fxi += fx
-                fyi += fy
-                fzi += fz
-                forces[j, 0] -= fx
-                forces[j, 1] -= fy
-                forces[j, 2] -= fz
+        for q in range(m):
+            j = partners[lo + q]
+            g = bg[q]
+            energy += 0.5 * eps * bs[q]
+            fx = g * bx[q]
+            fy = g * by[q]
+            fz = g * bz[q]
+            fxi += fx
+            fyi += fy
+            fzi += fz
+            forces[j, 0] -= fx
+            forces[j, 1] -= fy
+            forces[j, 2] -= fz
         forces[i, 0] += fxi
         forces[i, 1] += fyi
         forces[i, 2] += fzi
+    if coincident:  # rare: find the pair for the caller's error message
+        _find_coincident(pos, radii, H, Hinv, ortho, offsets, partners, status)
     return energy
+
+
+@njit(cache=True)
+def _find_coincident(pos, radii, H, Hinv, ortho, offsets, partners, status):
+    """Record in ``status`` a listed pair at zero separation with a_i + a_j > 0."""
+    for i in range(pos.shape[0]):
+        for p in range(offsets[i], offsets[i + 1]):
+            j = partners[p]
+            dx, dy, dz = min_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2], H, Hinv, ortho)
+            if dx * dx + dy * dy + dz * dz == 0.0 and radii[i] + radii[j] > 0.0:
+                status[0] = i
+                status[1] = j
+                return
 
 
 @njit(cache=True, inline="always")
