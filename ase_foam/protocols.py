@@ -25,7 +25,7 @@ from ase import Atoms
 
 from .build import random_foam
 from .calculator import BubbleCalculator
-from .geometry import RADII, box_of, dimension_of
+from .geometry import RADII, MinimumImageError, box_of, dimension_of
 from .io import FoamTrajectoryWriter, count_frames, iread
 from .optimize import FIRE
 
@@ -211,8 +211,15 @@ def inherent_structures(
 
     Returns arrays ``frame``, ``time``, ``U`` (energy of the frame), ``U_IS``
     (energy of its inherent structure), ``z_IS`` (mean coordination of the IS),
-    ``steps`` and ``unjammed`` (bool). With ``output`` the inherent structures
-    are written as a foam trajectory (info holds the source frame and time).
+    ``steps``, ``unjammed`` (bool) and ``multiple_contacts`` (bool). With
+    ``output`` the inherent structures are written as a foam trajectory (info
+    holds the source frame and time).
+
+    A frame whose quench brings a pair into contact through two periodic
+    images at once (late in a run, where the largest bubbles approach half
+    the box; the paper ends its runs there) has no inherent structure in this
+    model: its row holds NaN for ``U_IS`` and ``z_IS``, ``multiple_contacts``
+    is True, and the quench goes on with the next frame.
     """
     frames = iread(source, slice(None, None, every)) if not isinstance(source, list) else source[::every]
     rows = []
@@ -228,17 +235,22 @@ def inherent_structures(
         for k, frame in enumerate(iterator):
             atoms = _snapshot_copy(frame)
             atoms.calc = BubbleCalculator()
-            u = float(atoms.get_potential_energy())
-            res = relax(atoms, fmax=fmax, steps=steps)
             t = float(frame.info.get("time", np.nan))
-            rows.append((k * every, t, u, res.energy, res.mean_z, res.steps, res.reason == "unjammed"))
+            u = np.nan
+            try:
+                u = float(atoms.get_potential_energy())
+                res = relax(atoms, fmax=fmax, steps=steps)
+            except MinimumImageError:
+                rows.append((k * every, t, u, np.nan, np.nan, -1, False, True))
+                continue
+            rows.append((k * every, t, u, res.energy, res.mean_z, res.steps, res.reason == "unjammed", False))
             if writer is not None:
                 atoms.info.update(source_frame=k * every, time=t, U_frame=u, reason=res.reason)
                 writer.write(atoms)
     finally:
         if writer is not None:
             writer.close()
-    cols = list(zip(*rows, strict=True)) if rows else [[]] * 7
+    cols = list(zip(*rows, strict=True)) if rows else [[]] * 8
     return {
         "frame": np.array(cols[0], dtype=int),
         "time": np.array(cols[1], dtype=float),
@@ -247,6 +259,7 @@ def inherent_structures(
         "z_IS": np.array(cols[4], dtype=float),
         "steps": np.array(cols[5], dtype=int),
         "unjammed": np.array(cols[6], dtype=bool),
+        "multiple_contacts": np.array(cols[7], dtype=bool),
     }
 
 

@@ -91,3 +91,16 @@ def test_quasistatic_ripening_uses_the_same_rule(small2d):
         ends[rule] = (qr.stop_reason, qr.get_time())
     assert ends["radii"][0] == "spanning" and ends["contacts"][0] == "multiple_contacts"
     assert ends["contacts"][1] >= ends["radii"][1]
+
+
+def test_inherent_structures_mark_a_frame_with_multiple_contacts_and_go_on():
+    from ase_foam.protocols import inherent_structures
+
+    fine, _ = grown_pair(0.3, seed=1)
+    double, _ = grown_pair(0.5, seed=1)
+    for k, frame in enumerate((fine, double, fine.copy())):
+        frame.info["time"] = float(k)
+    out = inherent_structures([fine, double, fine.copy()], fmax=1e-8)
+    assert out["multiple_contacts"].tolist() == [False, True, False]
+    assert np.isnan(out["U_IS"][1]) and np.isnan(out["z_IS"][1])
+    assert np.all(np.isfinite(out["U_IS"][[0, 2]])) and out["U_IS"][0] == out["U_IS"][2]
