@@ -26,7 +26,7 @@ from .geometry import (
     get_radii,
     make_box,
 )
-from .neighbors import VerletList
+from .neighbors import VerletList, same_array
 
 
 class CoincidentBubblesError(FoamInputError):
@@ -168,17 +168,17 @@ class BubbleCalculator(Calculator):
         if old is None:
             return ["positions", "numbers", "cell", "pbc", "radii"]
         changes = []
-        if old.positions.shape != atoms.positions.shape or not np.array_equal(old.positions, atoms.positions):
+        if not same_array(old.positions, atoms.positions):
             changes.append("positions")
-        if not np.array_equal(old.numbers, atoms.numbers):
+        if not same_array(old.numbers, atoms.numbers):
             changes.append("numbers")
-        if not np.array_equal(old.cell.array, atoms.cell.array):
+        if not same_array(old.cell.array, atoms.cell.array):
             changes.append("cell")
-        if not np.array_equal(old.pbc, atoms.pbc):
+        if not same_array(old.pbc, atoms.pbc):
             changes.append("pbc")
         a_old = old.arrays.get(RADII)
         a_new = atoms.arrays.get(RADII)
-        if a_old is None or a_new is None or a_old.shape != a_new.shape or not np.array_equal(a_old, a_new):
+        if a_old is None or a_new is None or not same_array(a_old, a_new):
             changes.append("radii")
         return changes
 
@@ -241,23 +241,25 @@ class BubbleCalculator(Calculator):
             cached is None
             or set(system_changes) - {"positions"}
             or cached[0] != len(atoms)
-            or not np.array_equal(cached[3], atoms.cell.array)
+            or not same_array(cached[3], atoms.cell.array)
             or radii is None
-            or not np.array_equal(cached[4], radii)
-            or not np.array_equal(cached[5], atoms.pbc)
+            or not same_array(cached[4], radii)
+            or not same_array(cached[5], atoms.pbc)
         ):
             st = self.state(atoms)
             a = st.radii
             top = float(np.sum(np.partition(a, len(a) - 2)[-2:])) if len(a) > 1 else 0.0
-            self._validated = (len(atoms), st.box, top, atoms.cell.array.copy(), a.copy(), atoms.pbc.copy())
+            # the two-image check is needed only once a_1 + a_2 reaches half the smallest box height
+            two_images = top >= st.box.min_height / 2
+            self._validated = (len(atoms), st.box, two_images, atoms.cell.array.copy(), a.copy(), atoms.pbc.copy())
             return st
-        box, top = cached[1], cached[2]
+        box, two_images = cached[1], cached[2]
         pos = np.ascontiguousarray(atoms.positions, dtype=np.float64)
         check_positions(pos, box.dim, radii)
         if box.dim == 2:
             pos = pos.copy()
             pos[:, 2] = 0.0
-        if top >= box.min_height / 2:  # only then can a pair touch through two images
+        if two_images:
             check_minimum_image(radii, box, positions=pos)
         st = FoamState(pos, np.ascontiguousarray(radii, dtype=np.float64), box)
         self.nl.update(st.positions, st.radii, st.box)

@@ -257,6 +257,31 @@ def build_half_list(pos, radii, H, Hinv, ortho, dim, r_buffer, cell_size, partne
 
 
 @njit(cache=True)
+def _equal_values(a, b):
+    for k in range(a.shape[0]):
+        if a[k] != b[k]:
+            return False
+    return True
+
+
+def same_array(a: np.ndarray, b: np.ndarray) -> bool:
+    """Exact equality of two arrays (shape and values), cheap enough for every calculator call.
+
+    ``np.array_equal`` costs a few microseconds of Python and a temporary per
+    call, more than the pair loop's share of a small foam. Small arrays
+    (cells, pbc) are compared as bytes, large float arrays by a numba loop;
+    NaN is never equal to itself, as in ``np.array_equal``, except as identical
+    bytes in a small array (a spurious "equal" there only skips a recheck of
+    a state that was already refused).
+    """
+    if a.shape != b.shape or a.dtype != b.dtype:
+        return a.shape == b.shape and bool(np.array_equal(a, b))
+    if a.size <= 64 or a.dtype != np.float64:
+        return a.tobytes() == b.tobytes()
+    return bool(_equal_values(a.reshape(-1), b.reshape(-1)))
+
+
+@njit(cache=True)
 def max_pair_excursion(pos, radii, ref_pos, ref_radii):
     """Sum of the two largest ``|r_i - r_i^ref| + (a_i - a_i^ref)``.
 
@@ -375,7 +400,7 @@ class VerletList:
     def needs_rebuild(self, positions: np.ndarray, radii: np.ndarray, box: Box) -> bool:
         if self.ref_positions is None or self.ref_positions.shape != positions.shape:
             return True
-        if not np.array_equal(self.ref_H, box.H):
+        if not same_array(self.ref_H, box.H):
             return True
         return max_pair_excursion(positions, radii, self.ref_positions, self.ref_radii) > self._r_buffer[0]
 

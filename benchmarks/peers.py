@@ -1,0 +1,366 @@
+"""ase_foam against LAMMPS and JAX-MD on the same relaxed foams, one thread, one process.
+
+Usage::
+
+    pip install -e ".[benchmark]"        # lammps (with MPI) and jax-md: benchmark-only
+    python benchmarks/peers.py           # N = 1e3, 1e4, 1e5
+    python benchmarks/peers.py --sizes 1000 10000 --rounds 7
+
+States: 3D, phi = 0.75, Weibull radii (the paper's), random positions relaxed
+by FIRE + CG to fmax = 1e-5 (1e-4 at N >= 1e5), cached in benchmarks/_runs/.
+Every code gets the same positions, radii and box, and the same absolute
+Verlet skin (0.3 <a>). The codes are timed in alternation, ``--rounds``
+times, and each row reports the median; ratios are against ase_foam's kernel
+in the same round, so machine load cancels to first order.
+
+Rows (all: energy + forces with the neighbour list reused, ns per bubble):
+
+* ``ase_foam kernel``: :func:`ase_foam.kernels.energy_forces`, what FIRE and
+  the dynamics call every step;
+* ``ase_foam get_forces``: ``atoms.get_forces()`` after a tiny move, through
+  ASE (state checks, caching, result copies);
+* ``LAMMPS harmonic/cut, 64 types``: the fast approximate peer. Radii are
+  binned into 64 quantile types, each type pair gets ``K = eps / (2 s^2)`` and
+  cutoff ``s = a_I + a_J`` of the bin means, ``neighbor multi`` (per-type
+  cutoffs in the list), ``newton on``, atom sorting on (LAMMPS's default);
+* ``LAMMPS lepton/sphere``: the exact model (``radi``, ``radj`` per atom)
+  with the same types for the list's cutoffs (bin upper edges);
+* ``JAX-MD``: ``energy.soft_sphere_neighbor_list`` (alpha = 2), float64,
+  Dense neighbour format, jit-compiled ``value_and_grad``.
+
+LAMMPS is made to tally the energy on every step (``fix ave/time`` on ``pe``),
+as ase_foam and JAX-MD do, and is timed by ``run K pre no post no`` with no
+integrator: every step is one force evaluation plus its ghost-atom update.
+Forces are compared with ase_foam's on the same state (``max |dF| / max |F|``):
+round-off for lepton/sphere and JAX-MD, the binning error for harmonic/cut.
+Writes benchmarks/results/peers.json and docs/img/bench_peers.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import gc
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import DOCS_IMG, machine, single_thread, write_json  # noqa: E402
+
+single_thread()
+
+import numpy as np  # noqa: E402
+
+STATES = Path(__file__).parent / "_runs" / "peer_states"
+SKIN = 0.3  # Verlet buffer / <a>, ase_foam's default
+N_TYPES = 64
+
+
+# ------------------------------------------------------------------ states
+def relaxed_state(n: int, seed: int = 0):
+    from ase_foam import io as fio
+    from ase_foam import random_foam
+    from ase_foam.protocols import relax
+
+    path = STATES / f"relaxed_n{n}_seed{seed}.traj"
+    if path.exists():
+        return fio.read(path)
+    atoms = random_foam(n, phi=0.75, dim=3, seed=seed)
+    t0 = time.perf_counter()
+    res = relax(atoms, fmax=1e-5 if n < 100_000 else 1e-4, minimizer="fire+cg")
+    print(
+        f"  relaxed N = {n} in {time.perf_counter() - t0:.0f} s ({res.reason}, max force {res.max_force:.1e})",
+        flush=True,
+    )
+    atoms.calc = None
+    STATES.mkdir(parents=True, exist_ok=True)
+    fio.write(path, atoms)
+    return atoms
+
+
+# ------------------------------------------------------------------ ase_foam
+class AseFoam:
+    label = "ase_foam kernel"
+
+    def __init__(self, atoms):
+        from ase_foam import BubbleCalculator, kernels
+        from ase_foam.geometry import box_of
+        from ase_foam.neighbors import VerletList
+
+        self.kernels = kernels
+        self.n = len(atoms)
+        self.pos = np.ascontiguousarray(atoms.positions)
+        self.rad = atoms.arrays["radii"].copy()
+        self.box = box_of(atoms)
+        self.nl = VerletList(skin=SKIN)
+        self.nl.build(self.pos, self.rad, self.box)
+        self.forces = np.zeros((self.n, 3))
+        self.status = np.full(2, -1, dtype=np.int64)
+        self.energy = self.call()
+        self.atoms = atoms.copy()
+        self.atoms.calc = BubbleCalculator(skin=SKIN)
+        self.atoms.get_forces()
+        rng = np.random.default_rng(0)
+        self.kicks = 1e-9 * rng.standard_normal((2, self.n, 3))
+        self.k = 0
+
+    def call(self) -> float:
+        b = self.box
+        return self.kernels.energy_forces(
+            self.pos, self.rad, b.H, b.Hinv, b.ortho, self.nl.offsets, self.nl.partners, 1.0, self.forces, self.status
+        )
+
+    def through_ase(self) -> None:
+        self.atoms.positions += self.kicks[self.k % 2] * (1 - 2 * (self.k // 2 % 2))  # back and forth
+        self.k += 1
+        self.atoms.get_forces()
+
+
+# ------------------------------------------------------------------ LAMMPS
+def _f(x) -> str:
+    """A float as LAMMPS reads it back exactly (numpy 2 scalars repr as np.float64(...))."""
+    return repr(float(x))
+
+
+def _load_lammps():
+    """Import lammps; the MPI wheel's libmpi sits in the environment's lib/ (not on the loader path)."""
+    for lib in (Path(sys.prefix) / "lib").glob("libmpi.so.12*"):
+        ctypes.CDLL(str(lib), mode=ctypes.RTLD_GLOBAL)
+        break
+    from lammps import lammps
+
+    return lammps
+
+
+class Lammps:
+    def __init__(self, atoms, style: str):
+        lammps = _load_lammps()
+        self.n = len(atoms)
+        self.style = style
+        self.label = {"harmonic": "LAMMPS harmonic/cut, 64 types", "lepton": "LAMMPS lepton/sphere"}[style]
+        a = atoms.arrays["radii"]
+        L = atoms.cell.lengths()
+        edges = np.quantile(a, np.linspace(0, 1, N_TYPES + 1))
+        edges[-1] = np.nextafter(edges[-1], np.inf)
+        types = np.clip(np.searchsorted(edges, a, side="right"), 1, N_TYPES)
+        mean_a = np.array([a[types == t].mean() if np.any(types == t) else edges[t - 1] for t in range(1, N_TYPES + 1)])
+        top_a = np.array([a[types == t].max() if np.any(types == t) else edges[t] for t in range(1, N_TYPES + 1)])
+        self.lmp = lmp = lammps(cmdargs=["-screen", "none", "-log", "none", "-nocite"])
+        lmp.commands_list(
+            [
+                "units lj",
+                "atom_style sphere",
+                "atom_modify map array",
+                "boundary p p p",
+                f"region box block 0 {_f(L[0])} 0 {_f(L[1])} 0 {_f(L[2])}",
+                f"create_box {N_TYPES} box",
+                "comm_modify vel no",
+                "newton on",
+            ]
+        )
+        pos = np.mod(atoms.positions, L)
+        lmp.create_atoms(self.n, list(range(1, self.n + 1)), types.tolist(), pos.ravel().tolist())
+        radius = lmp.numpy.extract_atom("radius")
+        ids = lmp.numpy.extract_atom("id")
+        radius[: self.n] = a[ids[: self.n] - 1]
+        skin = SKIN * float(a.mean())
+        if style == "harmonic":
+            lmp.command("pair_style harmonic/cut")
+            for i in range(N_TYPES):
+                for j in range(i, N_TYPES):
+                    s = mean_a[i] + mean_a[j]
+                    lmp.command(f"pair_coeff {i + 1} {j + 1} {_f(0.5 / s**2)} {_f(s)}")
+        else:
+            lmp.command(f"pair_style lepton/sphere {_f(2 * top_a.max())}")
+            for i in range(N_TYPES):
+                for j in range(i, N_TYPES):
+                    cut = top_a[i] + top_a[j]
+                    lmp.command(f'pair_coeff {i + 1} {j + 1} "step(radi+radj-r)*0.5*(1-r/(radi+radj))^2" {_f(cut)}')
+        lmp.commands_list(
+            [
+                f"neighbor {_f(skin)} multi",
+                "neigh_modify every 1 delay 0 check yes",
+                "thermo 0",
+                "fix e all ave/time 1 1 1 c_thermo_pe",  # energy tallied every step, as the others do
+                "run 0 post no",
+            ]
+        )
+
+    def steps(self, k: int) -> None:
+        self.lmp.command(f"run {k} pre no post no")
+
+    def energy_forces(self) -> tuple[float, np.ndarray]:
+        self.lmp.command("run 0 post no")
+        e = float(self.lmp.get_thermo("pe")) * self.n  # lj units normalise thermo pe by N
+        f = np.zeros((self.n, 3))
+        ids = self.lmp.numpy.extract_atom("id")[: self.n]
+        f[ids - 1] = self.lmp.numpy.extract_atom("f")[: self.n]
+        return e, f
+
+    def close(self) -> None:
+        self.lmp.close()
+
+
+# ------------------------------------------------------------------ JAX-MD
+class JaxMD:
+    label = "JAX-MD"
+
+    def __init__(self, atoms):
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+        import jax.numpy as jnp
+        from jax_md import energy, partition, space
+
+        L = float(atoms.cell.lengths()[0])
+        displacement, _ = space.periodic(L)
+        a = atoms.arrays["radii"]
+        sigma = jnp.asarray(2.0 * a, dtype=jnp.float64)  # (sigma_i + sigma_j) / 2 = a_i + a_j
+        neighbor_fn, energy_fn = energy.soft_sphere_neighbor_list(
+            displacement, L, sigma=sigma, alpha=2.0, dr_threshold=SKIN * float(a.mean()), format=partition.Dense
+        )
+        self.pos = jnp.asarray(atoms.positions % L, dtype=jnp.float64)
+        self.nbrs = neighbor_fn.allocate(self.pos)
+        self.value_and_grad = jax.jit(jax.value_and_grad(energy_fn))
+        self.call()
+
+    def call(self):
+        e, g = self.value_and_grad(self.pos, self.nbrs)
+        g.block_until_ready()
+        return e, g
+
+    def energy_forces(self) -> tuple[float, np.ndarray]:
+        e, g = self.call()
+        return float(e), -np.asarray(g)
+
+
+# ------------------------------------------------------------------ timing
+def _timed(fn, reps: int) -> float:
+    t0 = time.perf_counter()
+    fn(reps)
+    return (time.perf_counter() - t0) / reps
+
+
+def bench(n: int, rounds: int, with_jax: bool, with_lepton: bool) -> list[dict]:
+    atoms = relaxed_state(n)
+    ours = AseFoam(atoms)
+    f_ref = ours.forces.copy()
+    e_ref = ours.energy
+    codes: dict[str, object] = {}
+    errors: dict[str, float] = {}
+    energies: dict[str, float] = {}
+    peers = [("harmonic", Lammps, "harmonic")]
+    if with_lepton:
+        peers.append(("lepton", Lammps, "lepton"))
+    if with_jax:
+        peers.append(("jax", JaxMD, None))
+    for key, cls, arg in peers:
+        try:
+            code = cls(atoms, arg) if arg else cls(atoms)
+        except ImportError as exc:
+            print(f"  {key}: not installed ({exc}); pip install -e '.[benchmark]'", flush=True)
+            continue
+        e, f = code.energy_forces()
+        errors[code.label] = float(np.abs(f - f_ref).max() / np.abs(f_ref).max())
+        energies[code.label] = float(e / e_ref - 1.0)
+        codes[code.label] = code
+    reps = max(3, int(2e6 // n))  # ~0.1 s per block on this machine
+    runs = {
+        AseFoam.label: lambda k: [ours.call() for _ in range(k)],
+        "ase_foam get_forces": lambda k: [ours.through_ase() for _ in range(k)],
+    }
+    for label, code in codes.items():
+        if isinstance(code, Lammps):
+            runs[label] = code.steps
+        else:
+            runs[label] = lambda k, c=code: [c.call() for _ in range(k)]
+    samples: dict[str, list[float]] = {k: [] for k in runs}
+    ratios: dict[str, list[float]] = {k: [] for k in runs}
+    for _ in range(rounds):
+        gc.collect()
+        t_ours = None
+        for label, fn in runs.items():  # alternate: every code sees the same load in each round
+            k = reps if "JAX" not in label and "lepton" not in label else max(1, reps // 10)
+            t = _timed(fn, k)
+            samples[label].append(t)
+            if label == AseFoam.label:
+                t_ours = t
+            ratios[label].append(t / t_ours)
+    rows = []
+    for label, ts in samples.items():
+        rows.append(
+            {
+                "n": n,
+                "code": label,
+                "ns_per_bubble": float(np.median(ts)) * 1e9 / n,
+                "time_vs_ase_foam_kernel": float(np.median(ratios[label])),
+                "force_error": errors.get(label, 0.0 if "ase_foam" in label else None),
+                "energy_error": energies.get(label, 0.0 if "ase_foam" in label else None),
+                "list_entries_per_bubble": ours.nl.n_pairs / n if "ase_foam" in label else None,
+            }
+        )
+    for code in codes.values():
+        if isinstance(code, Lammps):
+            code.close()
+    return rows
+
+
+def chart(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    styles = {
+        "ase_foam kernel": ("C0", "o-"),
+        "ase_foam get_forces": ("C0", "s--"),
+        "LAMMPS harmonic/cut, 64 types": ("C3", "v-"),
+        "LAMMPS lepton/sphere": ("C3", "^:"),
+        "JAX-MD": ("C1", "D-"),
+    }
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for label, (color, style) in styles.items():
+        sel = sorted((r for r in rows if r["code"] == label), key=lambda r: r["n"])
+        if sel:
+            ax.plot([r["n"] for r in sel], [r["ns_per_bubble"] for r in sel], style, color=color, label=label)
+    ax.set(xscale="log", yscale="log", xlabel="bubbles N", ylabel="ns per bubble (energy + forces, list reused)")
+    ax.set_title("Same relaxed 3D foams (phi = 0.75), one thread, codes alternated", fontsize=10)
+    ax.legend(fontsize=8, frameon=False)
+    ax.grid(True, which="both", alpha=0.2)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10_000, 100_000])
+    parser.add_argument("--rounds", type=int, default=7)
+    parser.add_argument("--no-jax", action="store_true")
+    parser.add_argument("--jax-max", type=int, default=10_000, help="largest N for JAX-MD")
+    parser.add_argument("--lepton-max", type=int, default=100_000, help="largest N for lepton/sphere")
+    args = parser.parse_args()
+    rows = []
+    for n in args.sizes:
+        print(f"N = {n}", flush=True)
+        got = bench(n, args.rounds, with_jax=not args.no_jax and n <= args.jax_max, with_lepton=n <= args.lepton_max)
+        for r in got:
+            err = (
+                ""
+                if r["force_error"] is None
+                else f"  force error {r['force_error']:.1e}, energy error {r['energy_error']:+.1e}"
+            )
+            print(
+                f"  {r['code']:32s} {r['ns_per_bubble']:8.1f} ns/bubble  "
+                f"{r['time_vs_ase_foam_kernel']:6.2f}x our kernel's time{err}",
+                flush=True,
+            )
+        rows.extend(got)
+        payload = {"machine": machine(), "skin": SKIN, "types": N_TYPES, "rows": rows, "command": " ".join(sys.argv)}
+        write_json("peers.json", payload)
+    chart(rows, DOCS_IMG / "bench_peers.png")
+
+
+if __name__ == "__main__":
+    main()
