@@ -12,9 +12,13 @@ The pipeline, one concept a module:
 - :mod:`ase_foam.elasticity` static G, B and G*(omega) by linear response (Hessian)
 """
 
-from .build import foam_from_positions, random_foam, weibull_radii
-from .calculator import BubbleCalculator
-from .geometry import RADII, FoamInputError, MinimumImageError, packing_fraction
+from ._cache import guard_numba_cache
+
+guard_numba_cache()  # before any jitted module loads its cache
+
+from .build import foam_from_positions, random_foam, weibull_radii  # noqa: E402
+from .calculator import BubbleCalculator  # noqa: E402
+from .geometry import RADII, FoamInputError, MinimumImageError, packing_fraction  # noqa: E402
 
 __version__ = "0.1.0"
 

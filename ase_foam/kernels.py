@@ -41,47 +41,84 @@ def _contact(r2, s, eps):
     return 0.5 * eps * ov * ov, eps * ov * inv_sr
 
 
-@njit(cache=True)
-def _row_buffers(offsets, width):
-    """Scratch rows for the batched loops: ``width`` arrays as long as the longest list row."""
-    longest = 0
-    for i in range(offsets.shape[0] - 1):
-        longest = max(longest, offsets[i + 1] - offsets[i])
-    return np.empty((width, max(longest, 1)))
+# Pairs are processed in chunks of CHUNK list entries, across row boundaries: rows of
+# the half list hold ~4 pairs in 3D, too few to fill a vector register, a chunk fills many.
+CHUNK = 64
+
+
+@njit(cache=True, inline="always")
+def _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs):
+    """Owners, raw separations r_i - r_j and a_i + a_j of list entries p0 .. p0+m-1.
+
+    Returns the owner of the last entry (rows are in order: the owner only
+    ever advances, and the next chunk starts its search there).
+    """
+    end = offsets[i + 1]
+    for q in range(m):
+        p = p0 + q
+        while end <= p:
+            i += 1
+            end = offsets[i + 1]
+        j = partners[p]
+        bi[q] = i
+        bx[q] = pos[i, 0] - pos[j, 0]
+        by[q] = pos[i, 1] - pos[j, 1]
+        bz[q] = pos[i, 2] - pos[j, 2]
+        bs[q] = radii[i] + radii[j]
+    return i
 
 
 @njit(cache=True, error_model="numpy")
 def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status):
     """Total energy; ``forces`` (N, 3) is overwritten with the total force on each bubble.
 
-    Each row of the list is done in three passes: gather the minimum-image
-    separations, then the arithmetic over the whole row with no branch or
-    indirection (so LLVM vectorises the square roots and divisions, which
-    bound a scalar loop), then scatter the forces. Whether a listed pair
-    touches is close to a coin toss, so the middle pass evaluates every
-    listed pair and a non-contact contributes exactly +0.0: forces and energy
-    are bit-identical to a loop that branches on contact.
+    The list is walked in chunks of :data:`CHUNK` entries, each in three
+    passes: gather the owners and raw separations, then the arithmetic with
+    no branch or indirection (minimum image, square root, division: LLVM
+    vectorises it, and these bound a scalar loop), then scatter the forces.
+    Whether a listed pair touches is close to a coin toss, so the middle pass
+    evaluates every listed pair and a non-contact contributes exactly +0.0.
+    Forces and energy are bit-identical to the row-by-row loop with a branch
+    on contact (tested), so trajectories do not change with the batching.
     """
     n = pos.shape[0]
     forces[:, :] = 0.0
-    buf = _row_buffers(offsets, 5)
-    bx, by, bz, bs, bg = buf[0], buf[1], buf[2], buf[3], buf[4]
+    n_pairs = offsets[n]
+    bi = np.empty(CHUNK, dtype=np.int64)
+    bx = np.empty(CHUNK)
+    by = np.empty(CHUNK)
+    bz = np.empty(CHUNK)
+    bs = np.empty(CHUNK)
+    bg = np.empty(CHUNK)
+    lx, ly, lz = H[0, 0], H[1, 1], H[2, 2]
+    ix, iy, iz = Hinv[0, 0], Hinv[1, 1], Hinv[2, 2]
     energy = 0.0
     coincident = 0
-    for i in range(n):
-        xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
-        ai = radii[i]
-        lo = offsets[i]
-        m = offsets[i + 1] - lo
+    i = 0
+    # the owner's force is summed in registers and added once per row, in the order of a
+    # row-by-row loop: forces are bit-identical to it (and so are trajectories)
+    owner = 0
+    fxi = 0.0
+    fyi = 0.0
+    fzi = 0.0
+    for p0 in range(0, n_pairs, CHUNK):
+        m = min(CHUNK, n_pairs - p0)
+        i = _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs)
+        if not ortho:
+            for q in range(m):
+                bx[q], by[q], bz[q] = min_image(bx[q], by[q], bz[q], H, Hinv, ortho)
         for q in range(m):
-            j = partners[lo + q]
-            dx, dy, dz = min_image(xi - pos[j, 0], yi - pos[j, 1], zi - pos[j, 2], H, Hinv, ortho)
-            bx[q] = dx
-            by[q] = dy
-            bz[q] = dz
-            bs[q] = ai + radii[j]
-        for q in range(m):
-            r2 = bx[q] * bx[q] + by[q] * by[q] + bz[q] * bz[q]
+            dx = bx[q]
+            dy = by[q]
+            dz = bz[q]
+            if ortho:  # the minimum image of an orthorhombic box, written out: this form vectorises
+                dx -= lx * np.rint(dx * ix)
+                dy -= ly * np.rint(dy * iy)
+                dz -= lz * np.rint(dz * iz)
+                bx[q] = dx
+                by[q] = dy
+                bz[q] = dz
+            r2 = dx * dx + dy * dy + dz * dz
             s = bs[q]
             r = np.sqrt(r2)
             inv_sr = 1.0 / (s * r)
@@ -90,11 +127,17 @@ def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, st
             ov = (s - r) * (r * inv_sr) if touch else 0.0
             bs[q] = ov * ov  # the pair energy / (eps / 2)
             bg[q] = eps * ov * inv_sr if touch else 0.0
-        fxi = 0.0
-        fyi = 0.0
-        fzi = 0.0
         for q in range(m):
-            j = partners[lo + q]
+            a = bi[q]
+            if a != owner:  # a row ends: its sum goes in where the row-by-row loop puts it
+                forces[owner, 0] += fxi
+                forces[owner, 1] += fyi
+                forces[owner, 2] += fzi
+                owner = a
+                fxi = 0.0
+                fyi = 0.0
+                fzi = 0.0
+            j = partners[p0 + q]
             g = bg[q]
             energy += 0.5 * eps * bs[q]
             fx = g * bx[q]
@@ -106,9 +149,10 @@ def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, st
             forces[j, 0] -= fx
             forces[j, 1] -= fy
             forces[j, 2] -= fz
-        forces[i, 0] += fxi
-        forces[i, 1] += fyi
-        forces[i, 2] += fzi
+    if n > 0:
+        forces[owner, 0] += fxi
+        forces[owner, 1] += fyi
+        forces[owner, 2] += fzi
     if coincident:  # rare: find the pair for the caller's error message
         _find_coincident(pos, radii, H, Hinv, ortho, offsets, partners, status)
     return energy

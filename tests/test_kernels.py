@@ -1,0 +1,76 @@
+"""The batched pair loop against the plain row-by-row loop: bit-identical forces and energy."""
+
+import math
+
+import numpy as np
+import pytest
+from numba import njit
+
+from ase_foam import kernels, random_foam
+from ase_foam.geometry import box_of
+from ase_foam.neighbors import VerletList, min_image
+
+
+@njit
+def row_by_row(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces):
+    """The loop the batched kernel replaces: one row at a time, a branch on contact."""
+    forces[:, :] = 0.0
+    energy = 0.0
+    for i in range(pos.shape[0]):
+        fxi = 0.0
+        fyi = 0.0
+        fzi = 0.0
+        for p in range(offsets[i], offsets[i + 1]):
+            j = partners[p]
+            dx, dy, dz = min_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2], H, Hinv, ortho)
+            s = radii[i] + radii[j]
+            r2 = dx * dx + dy * dy + dz * dz
+            if r2 < s * s:
+                r = math.sqrt(r2)
+                inv_sr = 1.0 / (s * r)
+                ov = (s - r) * (r * inv_sr)
+                energy += 0.5 * eps * ov * ov
+                g = eps * ov * inv_sr
+                fxi += g * dx
+                fyi += g * dy
+                fzi += g * dz
+                forces[j, 0] -= g * dx
+                forces[j, 1] -= g * dy
+                forces[j, 2] -= g * dz
+        forces[i, 0] += fxi
+        forces[i, 1] += fyi
+        forces[i, 2] += fzi
+    return energy
+
+
+def _states():
+    yield "3D", random_foam(700, phi=0.8, seed=1)
+    yield "2D", random_foam(500, phi=0.9, dim=2, seed=2)
+    big = random_foam(600, phi=0.7, seed=3)  # one bubble owning a row far longer than a chunk
+    big.arrays["radii"][0] = 0.24 * big.cell.lengths()[0]  # a_0 + a_j < L / 2: one image per pair
+    yield "long row", big
+    tilted = random_foam(400, phi=0.8, seed=4)
+    cell = tilted.cell.array.copy()
+    cell[1, 0] = 0.3 * cell[0, 0]
+    tilted.set_cell(cell, scale_atoms=True)
+    yield "triclinic", tilted
+
+
+@pytest.mark.parametrize("name,atoms", list(_states()), ids=[n for n, _ in _states()])
+def test_batched_energy_forces_is_bit_identical_to_the_row_loop(name, atoms):
+    box = box_of(atoms)
+    pos = np.ascontiguousarray(atoms.positions)
+    if box.dim == 2:
+        pos[:, 2] = 0.0
+    radii = atoms.arrays["radii"]
+    nl = VerletList(skin=0.3)
+    nl.build(pos, radii, box)
+    assert np.diff(nl.offsets).max() > (kernels.CHUNK if name == "long row" else 0)
+    f_ref = np.zeros_like(pos)
+    f = np.zeros_like(pos)
+    status = np.full(2, -1, dtype=np.int64)
+    e_ref = row_by_row(pos, radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, f_ref)
+    e = kernels.energy_forces(pos, radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, f, status)
+    assert status[0] == -1
+    assert e == e_ref and e > 0
+    assert np.array_equal(f, f_ref)
