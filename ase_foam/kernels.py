@@ -294,7 +294,7 @@ def inverse_radii(radii, out):
         out[i] = 1.0 / radii[i] if radii[i] > 0.0 else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def forces_flux(
     pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, status, force_scale=1.0
 ):
@@ -304,61 +304,116 @@ def forces_flux(
     pair term of the paper's eq. (mass-flux); the caller multiplies by -alpha
     and adds the mean-field term. Antisymmetric by construction, so it sums to
     zero to round-off. ``forces`` receive ``force_scale`` F (1/xi gives the
-    velocities of the overdamped dynamics without another pass). One division
-    and one square root per contact.
+    velocities of the overdamped dynamics without another pass). A bubble that
+    vanished within a multi-stage step (a = 0) takes no part.
+
+    Chunked like :func:`energy_forces` (gather, branch-free arithmetic with the
+    contact area of :func:`overlap_area` written as selects, scatter), and
+    bit-identical to the row-by-row loop with branches.
     """
     n = pos.shape[0]
     forces[:, :] = 0.0
     flux[:] = 0.0
+    n_pairs = offsets[n]
+    bi = np.empty(CHUNK, dtype=np.int64)
+    bx = np.empty(CHUNK)
+    by = np.empty(CHUNK)
+    bz = np.empty(CHUNK)
+    bs = np.empty(CHUNK)  # a_i + a_j, then the pair energy / (eps / 2)
+    ba = np.empty(CHUNK)  # a_i
+    bj = np.empty(CHUNK)  # a_j
+    bq = np.empty(CHUNK)  # 1/a_i - 1/a_j, then the pair flux
+    bg = np.empty(CHUNK)
+    lx, ly, lz = H[0, 0], H[1, 1], H[2, 2]
+    ix, iy, iz = Hinv[0, 0], Hinv[1, 1], Hinv[2, 2]
+    cross = math.pi if dim == 3 else 2.0  # A = pi h^2 (3D) or 2 h (2D)
     energy = 0.0
-    for i in range(n):
-        ai = radii[i]
-        if ai <= 0.0:
-            continue
-        xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
-        inv_ai = inv_radii[i]
-        fxi = 0.0
-        fyi = 0.0
-        fzi = 0.0
-        qi = 0.0
-        for p in range(offsets[i], offsets[i + 1]):
-            j = partners[p]
-            dx, dy, dz = min_image(xi - pos[j, 0], yi - pos[j, 1], zi - pos[j, 2], H, Hinv, ortho)
-            aj = radii[j]
-            s = ai + aj
+    coincident = 0
+    i = 0
+    owner = 0
+    fxi = 0.0
+    fyi = 0.0
+    fzi = 0.0
+    qi = 0.0
+    for p0 in range(0, n_pairs, CHUNK):
+        m = min(CHUNK, n_pairs - p0)
+        i = _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs)
+        for q in range(m):
+            a = bi[q]
+            j = partners[p0 + q]
+            ba[q] = radii[a]
+            bj[q] = radii[j]
+            bq[q] = inv_radii[a] - inv_radii[j]
+        if not ortho:
+            for q in range(m):
+                bx[q], by[q], bz[q] = min_image(bx[q], by[q], bz[q], H, Hinv, ortho)
+        for q in range(m):
+            dx = bx[q]
+            dy = by[q]
+            dz = bz[q]
+            if ortho:
+                dx -= lx * np.rint(dx * ix)
+                dy -= ly * np.rint(dy * iy)
+                dz -= lz * np.rint(dz * iz)
+                bx[q] = dx
+                by[q] = dy
+                bz[q] = dz
             r2 = dx * dx + dy * dy + dz * dz
-            if r2 < s * s:
-                if aj <= 0.0:
-                    continue  # a bubble that vanished within a multi-stage step
-                if r2 == 0.0:
-                    q = (inv_ai - inv_radii[j]) * overlap_area(r2, 0.0, ai, aj, dim)
-                    qi += q
-                    flux[j] -= q
-                    status[0] = i
-                    status[1] = j
-                    continue
-                r = math.sqrt(r2)
-                inv_sr = 1.0 / (s * r)
-                inv_r = s * inv_sr
-                ov = (s - r) * (r * inv_sr)
-                energy += 0.5 * eps * ov * ov
-                q = (inv_ai - inv_radii[j]) * overlap_area(r2, inv_r * inv_r, ai, aj, dim)
-                qi += q
-                flux[j] -= q
-                g = eps * ov * inv_sr * force_scale
-                fx = g * dx
-                fy = g * dy
-                fz = g * dz
-                fxi += fx
-                fyi += fy
-                fzi += fz
-                forces[j, 0] -= fx
-                forces[j, 1] -= fy
-                forces[j, 2] -= fz
-        forces[i, 0] += fxi
-        forces[i, 1] += fyi
-        forces[i, 2] += fzi
-        flux[i] += qi
+            s = bs[q]
+            ai = ba[q]
+            aj = bj[q]
+            r = np.sqrt(r2)
+            inv_sr = 1.0 / (s * r)
+            inv_r = s * inv_sr
+            live = (ai > 0.0) & (aj > 0.0)
+            touch = (r2 < s * s) & live & (r2 > 0.0)
+            coincident += (r2 == 0.0) & live
+            ov = (s - r) * (r * inv_sr) if touch else 0.0
+            small = aj if ai >= aj else ai
+            big = ai if ai >= aj else aj
+            c = r2 + ai * ai - aj * aj
+            h2 = ai * ai - 0.25 * c * c * (inv_r * inv_r)
+            h2 = h2 if h2 > 0.0 else 0.0
+            # the same operations, in the same order, as overlap_area: bit-identical areas
+            lens = cross * h2 if dim == 3 else cross * np.sqrt(h2)
+            full = cross * small * small if dim == 3 else cross * small
+            area = full if r2 <= big * big - small * small else lens
+            bq[q] = bq[q] * area if touch else 0.0
+            bs[q] = ov * ov
+            bg[q] = eps * ov * inv_sr * force_scale if touch else 0.0
+        for q in range(m):
+            a = bi[q]
+            if a != owner:
+                forces[owner, 0] += fxi
+                forces[owner, 1] += fyi
+                forces[owner, 2] += fzi
+                flux[owner] += qi
+                owner = a
+                fxi = 0.0
+                fyi = 0.0
+                fzi = 0.0
+                qi = 0.0
+            j = partners[p0 + q]
+            energy += 0.5 * eps * bs[q]
+            qi += bq[q]
+            flux[j] -= bq[q]
+            g = bg[q]
+            fx = g * bx[q]
+            fy = g * by[q]
+            fz = g * bz[q]
+            fxi += fx
+            fyi += fy
+            fzi += fz
+            forces[j, 0] -= fx
+            forces[j, 1] -= fy
+            forces[j, 2] -= fz
+    if n > 0:
+        forces[owner, 0] += fxi
+        forces[owner, 1] += fyi
+        forces[owner, 2] += fzi
+        flux[owner] += qi
+    if coincident:
+        _find_coincident(pos, radii, H, Hinv, ortho, offsets, partners, status)
     return energy
 
 

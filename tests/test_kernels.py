@@ -74,3 +74,69 @@ def test_batched_energy_forces_is_bit_identical_to_the_row_loop(name, atoms):
     assert status[0] == -1
     assert e == e_ref and e > 0
     assert np.array_equal(f, f_ref)
+
+
+@njit
+def row_by_row_flux(pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, force_scale):
+    forces[:, :] = 0.0
+    flux[:] = 0.0
+    energy = 0.0
+    for i in range(pos.shape[0]):
+        ai = radii[i]
+        if ai <= 0.0:
+            continue
+        fxi = 0.0
+        fyi = 0.0
+        fzi = 0.0
+        qi = 0.0
+        for p in range(offsets[i], offsets[i + 1]):
+            j = partners[p]
+            dx, dy, dz = min_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2], H, Hinv, ortho)
+            aj = radii[j]
+            s = ai + aj
+            r2 = dx * dx + dy * dy + dz * dz
+            if r2 < s * s and aj > 0.0:
+                r = math.sqrt(r2)
+                inv_sr = 1.0 / (s * r)
+                inv_r = s * inv_sr
+                ov = (s - r) * (r * inv_sr)
+                energy += 0.5 * eps * ov * ov
+                q = (inv_radii[i] - inv_radii[j]) * kernels.overlap_area(r2, inv_r * inv_r, ai, aj, dim)
+                qi += q
+                flux[j] -= q
+                g = eps * ov * inv_sr * force_scale
+                fxi += g * dx
+                fyi += g * dy
+                fzi += g * dz
+                forces[j, 0] -= g * dx
+                forces[j, 1] -= g * dy
+                forces[j, 2] -= g * dz
+        forces[i, 0] += fxi
+        forces[i, 1] += fyi
+        forces[i, 2] += fzi
+        flux[i] += qi
+    return energy
+
+
+@pytest.mark.parametrize("name,atoms", list(_states()), ids=[n for n, _ in _states()])
+def test_batched_forces_flux_is_bit_identical_to_the_row_loop(name, atoms):
+    box = box_of(atoms)
+    pos = np.ascontiguousarray(atoms.positions)
+    if box.dim == 2:
+        pos[:, 2] = 0.0
+    radii = atoms.arrays["radii"].copy()
+    radii[[3, 11]] = 0.0  # bubbles that vanished within a multi-stage step take no part
+    inv = np.zeros_like(radii)
+    kernels.inverse_radii(radii, inv)
+    nl = VerletList(skin=0.1)
+    nl.build(pos, np.where(radii > 0, radii, atoms.arrays["radii"]), box)
+    out = [np.zeros_like(pos), np.zeros(len(radii))]
+    ref = [np.zeros_like(pos), np.zeros(len(radii))]
+    status = np.full(2, -1, dtype=np.int64)
+    args = (pos, radii, inv, box.H, box.Hinv, box.ortho, box.dim, nl.offsets, nl.partners, 1.0)
+    e_ref = row_by_row_flux(*args, ref[0], ref[1], 0.5)
+    e = kernels.forces_flux(*args, out[0], out[1], status, 0.5)
+    assert status[0] == -1
+    assert e == e_ref and e > 0
+    assert np.array_equal(out[0], ref[0]) and np.array_equal(out[1], ref[1])
+    assert abs(out[1].sum()) < 1e-12 * np.abs(out[1]).sum()  # antisymmetric: the pair fluxes sum to zero
