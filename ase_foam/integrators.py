@@ -129,7 +129,7 @@ def tableau(method: str):
     return A, b, e
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rhs(
     pos,
     vol,
@@ -188,14 +188,14 @@ def _rhs(
     return energy, offsets, partners
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _apply_block(Dinv, i, r, z):
     z[i, 0] = Dinv[i, 0, 0] * r[i, 0] + Dinv[i, 0, 1] * r[i, 1] + Dinv[i, 0, 2] * r[i, 2]
     z[i, 1] = Dinv[i, 1, 0] * r[i, 0] + Dinv[i, 1, 1] * r[i, 1] + Dinv[i, 1, 2] * r[i, 2]
     z[i, 2] = Dinv[i, 2, 0] * r[i, 0] + Dinv[i, 2, 1] * r[i, 1] + Dinv[i, 2, 2] * r[i, 2]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _pcg(ci, cj, K, m, c, Dinv, b, x, r, z, p, Ap, tol, maxiter):
     """Solve (I + c H) x = b by block-Jacobi PCG, H = sum_contacts K. Returns iterations, -1 on failure.
 
@@ -286,7 +286,7 @@ def _pcg(ci, cj, K, m, c, Dinv, b, x, r, z, p, Ap, tol, maxiter):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _block_jacobi(ci, cj, K, m, c, n, Dinv):
     """Inverses of the 3x3 diagonal blocks of I + c H (closed form: symmetric, positive for c H >= -I)."""
     D = np.zeros((n, 3, 3))
@@ -325,7 +325,7 @@ def _block_jacobi(ci, cj, K, m, c, n, Dinv):
         Dinv[i, 2, 2] = (a00 * a11 - a01 * a10) * inv
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _ends_run(pos, radii, H, Hinv, ortho, dim, prm, top1):
     """Called once a_1 + a_2 >= half the box height: does the stop rule end the run now?"""
     if prm[P_STOPRULE] == 0.0:
@@ -333,7 +333,7 @@ def _ends_run(pos, radii, H, Hinv, ortho, dim, prm, top1):
     return max_image_contacts(pos, radii, H, Hinv, ortho, dim, prm[P_HALFH], top1) >= 2
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _unstable(dot, dn2, dp2, k2, h, prm, fs, cnt):
     """The explicit methods' two failure signatures, updated with this step; True when one is confirmed.
 
@@ -362,7 +362,7 @@ def _unstable(dot, dn2, dp2, k2, h, prm, fs, cnt):
     return False
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _fused_eval(
     pos, radii, inv_a, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer,
     offsets, partners, excursion, eps, xi, ripen, kp0, kv0, fs, cnt, status,
@@ -389,7 +389,7 @@ def _fused_eval(
     return offsets, partners
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _euler_loop(
     pos,
     vol,
@@ -552,7 +552,7 @@ def _euler_loop(
     return steps, stop, offsets, partners, n_removed
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def advance(
     method,
     A,

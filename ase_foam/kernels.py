@@ -28,7 +28,7 @@ from numba import njit
 from .neighbors import min_image
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _contact(r2, s, eps):
     """Pair energy e and force factor g (F_ij = g r_ij) of a contact at r^2 < s^2.
 
@@ -46,7 +46,7 @@ def _contact(r2, s, eps):
 CHUNK = 64
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs):
     """Owners, raw separations r_i - r_j and a_i + a_j of list entries p0 .. p0+m-1.
 
@@ -68,7 +68,7 @@ def _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs):
     return i
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status):
     """Total energy; ``forces`` (N, 3) is overwritten with the total force on each bubble.
 
@@ -158,7 +158,7 @@ def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, st
     return energy
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _find_coincident(pos, radii, H, Hinv, ortho, offsets, partners, status):
     """Record in ``status`` a listed pair at zero separation with a_i + a_j > 0."""
     for i in range(pos.shape[0]):
@@ -171,7 +171,7 @@ def _find_coincident(pos, radii, H, Hinv, ortho, offsets, partners, status):
                 return
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _add_half_virial(w, b, wxx, wyy, wzz, wyz, wxz, wxy):
     w[b, 0] += 0.5 * wxx
     w[b, 1] += 0.5 * wyy
@@ -181,7 +181,7 @@ def _add_half_virial(w, b, wxx, wyy, wzz, wyz, wxz, wxy):
     w[b, 5] += 0.5 * wxy
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def pair_properties(
     pos,
     radii,
@@ -262,7 +262,7 @@ def pair_properties(
     return energy
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def overlap_area(r2, inv_r2, ai, aj, dim):
     """Contact area A_ij of two overlapping bubbles (chord length in 2D); ``inv_r2`` = 1/r^2.
 
@@ -287,14 +287,14 @@ def overlap_area(r2, inv_r2, ai, aj, dim):
     return 2.0 * math.sqrt(h2)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def inverse_radii(radii, out):
     """out[i] = 1/a_i (0 for a vanished bubble), so pair loops need no division per contact."""
     for i in range(radii.shape[0]):
         out[i] = 1.0 / radii[i] if radii[i] > 0.0 else 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def forces_flux(
     pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, status, force_scale=1.0
 ):
@@ -417,7 +417,7 @@ def forces_flux(
     return energy
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def count_contacts(pos, radii, H, Hinv, ortho, offsets, partners, z):
     """Coordination numbers z_i (pairs with r < a_i + a_j); returns the number of contacts."""
     n = pos.shape[0]
@@ -436,7 +436,7 @@ def count_contacts(pos, radii, H, Hinv, ortho, offsets, partners, z):
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def contact_pairs(pos, radii, H, Hinv, ortho, offsets, partners, n_contacts, ci, cj, dist):
     """Fill (ci, cj, dist) with the ``n_contacts`` contacting pairs (ci owns the pair)."""
     n = pos.shape[0]
@@ -456,7 +456,7 @@ def contact_pairs(pos, radii, H, Hinv, ortho, offsets, partners, n_contacts, ci,
     return m
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _pair_stiffness(dx, dy, dz, r, s, eps, K):
     """3x3 block d^2 V / dr_i dr_i of one contact: V'' n n^T + (V'/r)(I - n n^T)."""
     ov = (s - r) / s
@@ -473,7 +473,7 @@ def _pair_stiffness(dx, dy, dz, r, s, eps, K):
         K[a, a] += t
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def hessian_coo(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, status):
     """COO triplets of the (dim N) x (dim N) Hessian of the total energy at fixed radii."""
     n = pos.shape[0]
@@ -528,7 +528,7 @@ def hessian_coo(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, status)
     return rows[:m], cols[:m], vals[:m]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def hessian_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, out):
     """out = H v for v of shape (N, 3) (z ignored in 2D), without forming H.
 
@@ -578,7 +578,7 @@ def hessian_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, o
             out[i, 2] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def contact_stiffness(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, ci, cj, K):
     """Per-contact stiffness blocks of the Hessian: H = sum_c K_c (e_i - e_j)(e_i - e_j)^T.
 

@@ -63,7 +63,7 @@ MINIMIZERS = ("fire", "fire+cg")
 _ENERGY_RTOL = 1e-13
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _dot(a, b):
     s = 0.0
     for k in range(a.size):
@@ -71,7 +71,7 @@ def _dot(a, b):
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _precondition(minv, forces, out):
     """out_i = M_i^-1 F_i with the per-bubble 3x3 blocks ``minv``."""
     for i in range(forces.shape[0]):
@@ -79,7 +79,7 @@ def _precondition(minv, forces, out):
             out[i, a] = minv[i, a, 0] * forces[i, 0] + minv[i, a, 1] * forces[i, 1] + minv[i, a, 2] * forces[i, 2]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _add_proximal(pos, ref, c, forces, dim):
     """Add the proximal term (c/2)|r - ref|^2 to forces; return its energy."""
     e = 0.0
@@ -91,7 +91,7 @@ def _add_proximal(pos, ref, c, forces, dim):
     return 0.5 * c * e
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def cg_steps(
     pos,
     forces,

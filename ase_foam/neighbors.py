@@ -31,7 +31,7 @@ from numba import njit
 from .geometry import Box
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def min_image(dx, dy, dz, H, Hinv, ortho):
     """Nearest periodic image of a difference vector (positions never wrapped)."""
     if ortho:
@@ -52,7 +52,7 @@ def min_image(dx, dy, dz, H, Hinv, ortho):
     )
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def max_image_contacts(pos, radii, H, Hinv, ortho, dim, half_height, top1):
     """The most periodic images through which one pair of bubbles overlaps at once.
 
@@ -101,7 +101,7 @@ def max_image_contacts(pos, radii, H, Hinv, ortho, dim, half_height, top1):
     return best
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _wrap_index(c, n):
     # |c| < 2n here; avoids integer division, which is slow in the innermost loops
     if c < 0:
@@ -111,7 +111,7 @@ def _wrap_index(c, n):
     return c
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _face_gap(o, u):
     """Distance, in cell lengths, from a point at u in its cell to the cell o cells away."""
     if o > 0:
@@ -121,7 +121,7 @@ def _face_gap(o, u):
     return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def build_half_list(pos, radii, H, Hinv, ortho, dim, r_buffer, cell_size, partners):
     """Build the non-redundant buffered list; returns (offsets, partners, n_pairs).
 
@@ -256,7 +256,7 @@ def build_half_list(pos, radii, H, Hinv, ortho, dim, r_buffer, cell_size, partne
     return offsets, partners, m_pairs
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _equal_values(a, b):
     for k in range(a.shape[0]):
         if a[k] != b[k]:
@@ -281,7 +281,7 @@ def same_array(a: np.ndarray, b: np.ndarray) -> bool:
     return bool(_equal_values(a.reshape(-1), b.reshape(-1)))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def max_pair_excursion(pos, radii, ref_pos, ref_radii):
     """Sum of the two largest ``|r_i - r_i^ref| + (a_i - a_i^ref)``.
 
@@ -304,7 +304,7 @@ def max_pair_excursion(pos, radii, ref_pos, ref_radii):
     return top1 + top2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rebuild(pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, partners):
     """Fresh build at the current state; updates ``ref_pos``, ``ref_rad``, ``r_buffer[0]`` in place.
 
@@ -321,7 +321,7 @@ def rebuild(pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, 
     return offsets, partners, m
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def refresh(pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, offsets, partners):
     """Rebuild if the Verlet buffer is exhausted; returns (offsets, partners, rebuilt)."""
     if max_pair_excursion(pos, radii, ref_pos, ref_rad) > r_buffer[0]:

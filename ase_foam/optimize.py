@@ -90,7 +90,7 @@ FIRE_DEFAULTS = {
 }
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _max_force_and_energy_floor(forces, n):
     fmax2 = 0.0
     for i in range(n):
@@ -100,7 +100,7 @@ def _max_force_and_energy_floor(forces, n):
     return math.sqrt(fmax2)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def fire_steps(
     pos,
     vel,

@@ -33,7 +33,7 @@ from numba import njit
 from .neighbors import min_image
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def radii_from_volumes(vol, radii, dim):
     """Fill ``radii`` from ``vol`` (non-positive volume -> radius 0).
 
@@ -63,14 +63,14 @@ def radii_from_volumes(vol, radii, dim):
     return mean, top1, top2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def volumes_from_radii(radii, vol, dim):
     for i in range(radii.shape[0]):
         a = radii[i]
         vol[i] = (4.0 / 3.0) * math.pi * a * a * a if dim == 3 else math.pi * a * a
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def apply_rate_law(pair_flux, radii, mean_a, alpha, b_mf, dv):
     """dv <- -alpha (pair_flux + b_mf (1 - a_i/<a>)) for live bubbles, 0 for vanished ones."""
     n = radii.shape[0]
@@ -82,14 +82,14 @@ def apply_rate_law(pair_flux, radii, mean_a, alpha, b_mf, dv):
             dv[i] = 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _touching(k, i, pos, radii_before, H, Hinv, ortho):
     dx, dy, dz = min_image(pos[k, 0] - pos[i, 0], pos[k, 1] - pos[i, 1], pos[k, 2] - pos[i, 2], H, Hinv, ortho)
     s = radii_before[k] + radii_before[i]
     return dx * dx + dy * dy + dz * dz < s * s
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def remove_vanished(vol, pos, radii_before, H, Hinv, ortho, removed, n_removed):
     """Zero the volume of every bubble with vol <= 0, redistributing its residual.
 

@@ -186,14 +186,14 @@ def shear_from_dict(d: dict) -> ShearProtocol:
     return p
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _gamma(sprm, t):
     if sprm[0] == STEADY:
         return sprm[1] * max(t - sprm[2], 0.0)
     return sprm[1] * math.sin(sprm[2] * t + sprm[3])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _gamma_dot(sprm, t):
     if sprm[0] == STEADY:
         return sprm[1] if t >= sprm[2] else 0.0
@@ -221,7 +221,7 @@ def lees_edwards_cell(lx: float, ly: float, lz: float, tilt: float) -> np.ndarra
     return np.array([[lx, 0.0, 0.0], [tilt, ly, 0.0], [0.0, 0.0, lz]])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cell_at(t, sprm, geo, H, Hinv):
     """Fill H, Hinv with the remapped Lees-Edwards cell at time t; return the unremapped tilt."""
     lx, ly, lz = geo[G_LX], geo[G_LY], geo[G_LZ]
@@ -240,7 +240,7 @@ def _cell_at(t, sprm, geo, H, Hinv):
     return tilt
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _half_min_height(Hinv, dim):
     h = np.inf
     for k in range(dim):
@@ -256,7 +256,7 @@ _C_EVALS, _C_BUILDS, _C_ACCEPTED, _C_HAVEK1 = 0, 1, 2, 6
 _RUNNING, _REMOVAL, _SPANNING, _DIVERGED, _COINCIDENT = 0, 2, 3, 4, 5
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _sheared_rhs(
     t, pos, vol, radii, inv_a, H, Hinv, dim, prm, sprm, geo, sst, skin, cell_size,
     ref_pos, ref_rad, r_buffer, offsets, partners, kp, kv, fs, cnt, status, radii_from_vol,
@@ -321,7 +321,7 @@ def _sheared_rhs(
     return energy, offsets, partners
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def sheared_advance(
     A, bw, pos, vol, radii, H, Hinv, dim, prm, sprm, geo, sst, skin, cell_size,
     ref_pos, ref_rad, r_buffer, offsets, partners, fs, cnt, kp, kv, ypos, yvol,

@@ -189,3 +189,26 @@ def test_bad_parameters(kwargs, match):
 def test_bad_fmax():
     with pytest.raises(ValueError, match="fmax"):
         FIRE(_foam(seed=0)).run(fmax=-1)
+
+
+def test_the_fire_loop_releases_the_gil():
+    """A Dask worker's heartbeat (a thread) must run during a long quench: the jitted loops are nogil."""
+    import threading
+    import time
+
+    atoms = _foam(n=1500, seed=9)
+    FIRE(atoms).run(fmax=0.0, steps=5)  # compile and warm up outside the measurement
+    opt = FIRE(atoms)
+    worker = threading.Thread(target=opt.run, kwargs=dict(fmax=0.0, steps=4000))  # one jitted call
+    t0 = time.perf_counter()
+    worker.start()
+    gaps, last = [], time.perf_counter()
+    while worker.is_alive():
+        now = time.perf_counter()
+        gaps.append(now - last)
+        last = now
+        time.sleep(0.001)
+    gaps.append(time.perf_counter() - last)  # the main thread may have been blocked until the end
+    duration = time.perf_counter() - t0
+    assert opt.nsteps == 4000 and duration > 0.2
+    assert max(gaps) < 0.25 * duration  # with the GIL held, one gap would span the whole loop
