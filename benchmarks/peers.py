@@ -235,6 +235,56 @@ class JaxMD:
         return float(e), -np.asarray(g)
 
 
+# ------------------------------------------------------------------ ripening step
+def euler_step_ns(atoms, ripening: bool, steps: int, xi: float = 1e-3) -> float:
+    """ns per bubble-step of the paper's explicit Euler (dt = xi / 10), with or without the ripening flux."""
+    from ase_foam import BubbleCalculator
+    from ase_foam.dynamics import RipeningDynamics
+
+    a = atoms.copy()
+    a.calc = BubbleCalculator()
+    dyn = RipeningDynamics(a, xi=xi, integrator="euler", ripening=ripening, stability="ignore")
+    dyn.run(5)  # compile and warm up
+    t0 = time.perf_counter()
+    dyn.run(steps)
+    return 1e9 * (time.perf_counter() - t0) / (steps * len(a))
+
+
+MILLION = """
+import sys, time, json
+sys.path.insert(0, {here!r})
+import peers
+from ase_foam import random_foam
+from ase_foam.protocols import relax
+out = {{}}
+for n in ({small}, {large}):
+    atoms = random_foam(n, phi=0.75, dim=3, seed=0)
+    relax(atoms, fmax=1e-3, steps=300)  # off the worst overlaps of a random start
+    out[n] = peers.euler_step_ns(atoms, ripening=True, steps=max(20, int(2e7 // n)))
+hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0]
+out['peak_rss_mb'] = int(hwm.split()[1]) / 1024
+print(json.dumps(out))
+"""
+
+
+def million(small: int = 10_000, large: int = 1_000_000) -> dict:
+    """Goal 6: the ripening Euler step at N = 1e6 against N = 1e4 (same protocol), and the peak memory."""
+    import json
+    import subprocess
+
+    code = MILLION.format(here=str(Path(__file__).parent), small=small, large=large)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    got = json.loads(res.stdout.strip().splitlines()[-1])
+    return {
+        "n_small": small,
+        "n_large": large,
+        "ns_per_bubble_step_small": got[str(small)],
+        "ns_per_bubble_step_large": got[str(large)],
+        "ratio": got[str(large)] / got[str(small)],
+        "peak_rss_mb": got["peak_rss_mb"],
+    }
+
+
 # ------------------------------------------------------------------ timing
 def _timed(fn, reps: int) -> float:
     t0 = time.perf_counter()
@@ -303,6 +353,20 @@ def bench(n: int, rounds: int, with_jax: bool, with_lepton: bool) -> list[dict]:
     for code in codes.values():
         if isinstance(code, Lammps):
             code.close()
+    steps = max(20, int(2e6 // n))
+    for ripening in (False, True):
+        ts = [euler_step_ns(atoms, ripening, steps) for _ in range(3)]
+        rows.append(
+            {
+                "n": n,
+                "code": f"ase_foam Euler step, ripening {'on' if ripening else 'off'}",
+                "ns_per_bubble": float(np.median(ts)),
+                "time_vs_ase_foam_kernel": float(np.median(ts)) / rows[0]["ns_per_bubble"],
+                "force_error": None,
+                "energy_error": None,
+                "list_entries_per_bubble": None,
+            }
+        )
     return rows
 
 
@@ -340,8 +404,10 @@ def main() -> None:
     parser.add_argument("--no-jax", action="store_true")
     parser.add_argument("--jax-max", type=int, default=10_000, help="largest N for JAX-MD")
     parser.add_argument("--lepton-max", type=int, default=100_000, help="largest N for lepton/sphere")
+    parser.add_argument("--million", action="store_true", help="also goal 6: Euler steps at N = 1e6 vs 1e4")
     args = parser.parse_args()
     rows = []
+    extra = {}
     for n in args.sizes:
         print(f"N = {n}", flush=True)
         got = bench(n, args.rounds, with_jax=not args.no_jax and n <= args.jax_max, with_lepton=n <= args.lepton_max)
@@ -358,7 +424,11 @@ def main() -> None:
             )
         rows.extend(got)
         payload = {"machine": machine(), "skin": SKIN, "types": N_TYPES, "rows": rows, "command": " ".join(sys.argv)}
-        write_json("peers.json", payload)
+        write_json("peers.json", payload | extra)
+    if args.million:
+        extra["million"] = million()
+        print(f"  N = 1e6 Euler step (ripening on): {extra['million']}", flush=True)
+        write_json("peers.json", payload | extra)
     chart(rows, DOCS_IMG / "bench_peers.png")
 
 
