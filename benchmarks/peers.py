@@ -19,6 +19,11 @@ Rows (all: energy + forces with the neighbour list reused, ns per bubble):
   the dynamics call every step;
 * ``ase_foam get_forces``: ``atoms.get_forces()`` after a tiny move, through
   ASE (state checks, caching, result copies);
+* ``ase_foam kernel, shuffled input``: the same state with the bubbles in a
+  random order (as a file from another code may hand them over);
+* ``ase_foam Euler step, ripening on / off``: one step of the paper's explicit
+  Euler (dt = xi / 10, xi = 1e-3), everything included (forces, fluxes,
+  update, list bookkeeping);
 * ``LAMMPS harmonic/cut, 64 types``: the fast approximate peer. Radii are
   binned into 64 quantile types, each type pair gets ``K = eps / (2 s^2)`` and
   cutoff ``s = a_I + a_J`` of the bin means, ``neighbor multi`` (per-type
@@ -316,9 +321,11 @@ def bench(n: int, rounds: int, with_jax: bool, with_lepton: bool) -> list[dict]:
         energies[code.label] = float(e / e_ref - 1.0)
         codes[code.label] = code
     reps = max(3, int(2e6 // n))  # ~0.1 s per block on this machine
+    shuffled = AseFoam(atoms[np.random.default_rng(1).permutation(n)])  # a file from another code
     runs = {
         AseFoam.label: lambda k: [ours.call() for _ in range(k)],
         "ase_foam get_forces": lambda k: [ours.through_ase() for _ in range(k)],
+        "ase_foam kernel, shuffled input": lambda k: [shuffled.call() for _ in range(k)],
     }
     for label, code in codes.items():
         if isinstance(code, Lammps):

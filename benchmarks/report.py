@@ -474,16 +474,131 @@ def auto_section() -> None:
     path.write_text(text[:i] + "\n" + "\n".join(lines) + "\n" + text[j:])
 
 
+def peers_section(lines):
+    d = load("peers.json")
+    if not d:
+        return
+    rows = d["rows"]
+    sizes = sorted({r["n"] for r in rows})
+    codes = [
+        "ase_foam kernel",
+        "ase_foam get_forces",
+        "ase_foam kernel, shuffled input",
+        "LAMMPS harmonic/cut, 64 types",
+        "LAMMPS lepton/sphere",
+        "JAX-MD",
+        "ase_foam Euler step, ripening off",
+        "ase_foam Euler step, ripening on",
+    ]
+    get = {(r["n"], r["code"]): r for r in rows}
+    m = d["machine"]
+    lines += [
+        "## Against LAMMPS and JAX-MD on the same states (issue 15)",
+        "",
+        f"Command: `python {d['command'].strip()}` — machine: {m['cpu']}, {m['cores']} cores, commit "
+        f"{m.get('commit', '?')}; one thread per code, codes alternated in each round, medians over rounds. "
+        "States: relaxed 3D foams (phi = 0.75, Weibull radii), the same positions, radii, box and absolute "
+        f"Verlet skin ({d['skin']} <a>) for every code. Cells: ns per bubble per energy + forces call with the "
+        "list reused (for the Euler rows: per bubble-step), and in brackets the time relative to ase_foam's "
+        "kernel in the same rounds (> 1: slower than ours).",
+        "",
+        "| code | " + " | ".join(f"N = {n:,}" for n in sizes) + " | forces vs ours (max dF / max F) |",
+        "|---|" + "---|" * len(sizes) + "---|",
+    ]
+    for code in codes:
+        cells = []
+        err = None
+        for n in sizes:
+            r = get.get((n, code))
+            if r is None:
+                cells.append("not run")
+                continue
+            cells.append(f"{r['ns_per_bubble']:.3g} ({r['time_vs_ase_foam_kernel']:.2f}x)")
+            if r.get("force_error") is not None:
+                err = r["force_error"] if err is None else max(err, r["force_error"])
+        if all(c == "not run" for c in cells):
+            continue
+        note = "-" if err is None else f"{err:.1e}"
+        if code.startswith("LAMMPS harmonic"):
+            energies = [get[(n, code)]["energy_error"] for n in sizes if (n, code) in get]
+            note = f"a different model: energy off by {min(energies):+.0%} to {max(energies):+.0%}"
+        lines.append(f"| {code} | " + " | ".join(cells) + f" | {note} |")
+
+    def ratio(n, code):
+        r = get.get((n, code))
+        return None if r is None else r["time_vs_ase_foam_kernel"]
+
+    lammps = {n: ratio(n, "LAMMPS harmonic/cut, 64 types") for n in sizes}
+    tax = {n: ratio(n, "ase_foam get_forces") for n in sizes}
+    order = {n: ratio(n, "ase_foam kernel, shuffled input") for n in sizes}
+    euler = get.get((10_000, "ase_foam Euler step, ripening on"))
+    euler_off = get.get((10_000, "ase_foam Euler step, ripening off"))
+    big = d.get("million")
+
+    def span(values):
+        v = [x for x in values.values() if x is not None]
+        return f"{min(v):.2f}-{max(v):.2f}x" if v else "not measured"
+
+    lines += [
+        "",
+        "![ase_foam, LAMMPS and JAX-MD](img/bench_peers.png)",
+        "",
+        "The issue's goals, each measured by this run:",
+        "",
+        "| goal | measured | |",
+        "|---|---|---|",
+        f"| 1. energy + forces at least 2x faster than LAMMPS harmonic/cut, N = 1e3-1e5 | LAMMPS takes "
+        f"{span(lammps)} our time | "
+        f"{yes(all(v is not None and v >= 2 for v in lammps.values()))} |",
+        "| 2. ripening Euler step at most 60 ns per bubble-step at N = 1e4 | "
+        + (
+            f"{euler['ns_per_bubble']:.0f} ns ({euler['ns_per_bubble'] / euler_off['ns_per_bubble']:.2f}x the step "
+            f"without ripening) | {yes(euler['ns_per_bubble'] <= 60)} |"
+            if euler and euler_off
+            else "not measured | |"
+        ),
+        f"| 3. `get_forces` within 1.2x of the kernel at N >= 1e3 | {span(tax)} | "
+        f"{yes(all(v is not None and v <= 1.2 for v in tax.values()))} |",
+        f"| 4. any input order within 1.1x of the best | shuffled input {span(order)} | "
+        f"{yes(all(v is not None and v <= 1.1 for v in order.values()))} |",
+        "| 5. 2 threads at least 1.7x at N >= 1e5 | no threaded kernels yet (the loops now release the GIL) "
+        "| **not reached** |",
+        "| 6. N = 1e6 ripening step within 1.5x of N = 1e4, memory under 2 GB | "
+        + (
+            f"{big['ns_per_bubble_step_large']:.0f} against {big['ns_per_bubble_step_small']:.0f} ns "
+            f"({big['ratio']:.2f}x), peak {big['peak_rss_mb']:.0f} MB | "
+            f"{yes(big['ratio'] <= 1.5 and big['peak_rss_mb'] < 2048)} |"
+            if big
+            else "not measured (`--million`) | |"
+        ),
+        "",
+        "What the kernel does now: the list is walked in chunks of 64 entries across rows; each chunk is "
+        "gathered (owners, separations, radii), then its arithmetic (minimum image, square root, division, "
+        "contact selects) runs with no branch and no indirection, which LLVM vectorises (AVX-512 here), then "
+        "the forces are scattered with the owner's sum kept in registers. The old loop branched on contact, "
+        "a branch mispredicted for about one listed pair in three, and its rows (~4 entries in 3D) were too "
+        "short to vectorise. Forces and energies are bit-identical to the old loop (tests/test_kernels.py), "
+        "so no trajectory changed. What limits it now: the scalar gather and scatter (each listed pair "
+        "loads two positions and stores two forces), about a third of the listed pairs being buffer pairs "
+        "that are evaluated for nothing, and, for shuffled input, partners scattered in memory (no internal "
+        "spatial sort yet; LAMMPS sorts atoms every 1000 steps).",
+        "",
+    ]
+
+
 def main():
     lines = [
         "# Benchmarks",
         "",
         "All numbers below are generated by `python benchmarks/report.py` from `benchmarks/results/*.json`, "
         "which the scripts in `benchmarks/` write; ratios compare codes in the same run on the same machine. "
-        "Reference machine: 2 cores of an AMD EPYC (Zen 1, 2.0 GHz) virtual machine, Python 3.11, one thread "
+        "The 2-core machine has changed between sessions (an AMD EPYC Zen 1 virtual machine for the older "
+        "sections, an Intel Xeon with AVX-512 for the peer comparison): each section names the machine and "
+        "command of its numbers, and absolute times compare only within a section. Python 3.11, one thread "
         "per code unless stated.",
         "",
     ]
+    peers_section(lines)
     calculator_section(lines)
     dynamics_section(lines)
     speed_accuracy_section(lines)
