@@ -528,51 +528,90 @@ def hessian_coo(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, status)
     return rows[:m], cols[:m], vals[:m]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def hessian_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, out):
     """out = H v for v of shape (N, 3) (z ignored in 2D), without forming H.
 
     Each contact adds K (v_i - v_j) to i and its negative to j, with
     K = V'' n n^T + (V'/r)(I - n n^T) applied as two dot products rather than
     a 3x3 block: this product is the inner loop of the CG line search.
+    Chunked like :func:`energy_forces` and bit-identical to the row loop.
     """
     n = pos.shape[0]
     out[:, :] = 0.0
-    for i in range(n):
-        ai = radii[i]
-        xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
-        vxi, vyi, vzi = v[i, 0], v[i, 1], v[i, 2]
-        ox = 0.0
-        oy = 0.0
-        oz = 0.0
-        for p in range(offsets[i], offsets[i + 1]):
-            j = partners[p]
-            dx, dy, dz = min_image(xi - pos[j, 0], yi - pos[j, 1], zi - pos[j, 2], H, Hinv, ortho)
-            s = ai + radii[j]
+    n_pairs = offsets[n]
+    bi = np.empty(CHUNK, dtype=np.int64)
+    bx = np.empty(CHUNK)
+    by = np.empty(CHUNK)
+    bz = np.empty(CHUNK)
+    bs = np.empty(CHUNK)
+    wx = np.empty(CHUNK)
+    wy = np.empty(CHUNK)
+    wz = np.empty(CHUNK)
+    lx, ly, lz = H[0, 0], H[1, 1], H[2, 2]
+    ix, iy, iz = Hinv[0, 0], Hinv[1, 1], Hinv[2, 2]
+    i = 0
+    owner = 0
+    ox = 0.0
+    oy = 0.0
+    oz = 0.0
+    for p0 in range(0, n_pairs, CHUNK):
+        m = min(CHUNK, n_pairs - p0)
+        i = _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs)
+        for q in range(m):
+            a = bi[q]
+            j = partners[p0 + q]
+            wx[q] = v[a, 0] - v[j, 0]
+            wy[q] = v[a, 1] - v[j, 1]
+            wz[q] = v[a, 2] - v[j, 2]
+        if not ortho:
+            for q in range(m):
+                bx[q], by[q], bz[q] = min_image(bx[q], by[q], bz[q], H, Hinv, ortho)
+        for q in range(m):
+            dx = bx[q]
+            dy = by[q]
+            dz = bz[q]
+            if ortho:
+                dx -= lx * np.rint(dx * ix)
+                dy -= ly * np.rint(dy * iy)
+                dz -= lz * np.rint(dz * iz)
             r2 = dx * dx + dy * dy + dz * dz
-            if r2 < s * s and r2 > 0.0:
-                r = math.sqrt(r2)
-                q = 1.0 / (s * r)  # the one division: 1/s = r q, 1/r = s q
-                inv_s2 = (r * q) * (r * q)
-                inv_r = s * q
-                t = -eps * (s - r) * inv_s2 * inv_r  # V'(r) / r
-                c = eps * inv_s2 - t  # V'' - V'/r, along n
-                wx = vxi - v[j, 0]
-                wy = vyi - v[j, 1]
-                wz = vzi - v[j, 2]
-                g = c * (dx * wx + dy * wy + dz * wz) * inv_r * inv_r
-                kx = g * dx + t * wx
-                ky = g * dy + t * wy
-                kz = g * dz + t * wz
-                ox += kx
-                oy += ky
-                oz += kz
-                out[j, 0] -= kx
-                out[j, 1] -= ky
-                out[j, 2] -= kz
-        out[i, 0] += ox
-        out[i, 1] += oy
-        out[i, 2] += oz
+            s = bs[q]
+            touch = (r2 < s * s) & (r2 > 0.0)
+            r = np.sqrt(r2)
+            c1 = 1.0 / (s * r)  # the one division: 1/s = r c1, 1/r = s c1
+            inv_s2 = (r * c1) * (r * c1)
+            inv_r = s * c1
+            t = -eps * (s - r) * inv_s2 * inv_r  # V'(r) / r
+            c = eps * inv_s2 - t  # V'' - V'/r, along n
+            g = c * (dx * wx[q] + dy * wy[q] + dz * wz[q]) * inv_r * inv_r
+            kx = g * dx + t * wx[q]
+            ky = g * dy + t * wy[q]
+            kz = g * dz + t * wz[q]
+            wx[q] = kx if touch else 0.0
+            wy[q] = ky if touch else 0.0
+            wz[q] = kz if touch else 0.0
+        for q in range(m):
+            a = bi[q]
+            if a != owner:
+                out[owner, 0] += ox
+                out[owner, 1] += oy
+                out[owner, 2] += oz
+                owner = a
+                ox = 0.0
+                oy = 0.0
+                oz = 0.0
+            j = partners[p0 + q]
+            ox += wx[q]
+            oy += wy[q]
+            oz += wz[q]
+            out[j, 0] -= wx[q]
+            out[j, 1] -= wy[q]
+            out[j, 2] -= wz[q]
+    if n > 0:
+        out[owner, 0] += ox
+        out[owner, 1] += oy
+        out[owner, 2] += oz
     if dim == 2:
         for i in range(n):
             out[i, 2] = 0.0

@@ -140,3 +140,56 @@ def test_batched_forces_flux_is_bit_identical_to_the_row_loop(name, atoms):
     assert e == e_ref and e > 0
     assert np.array_equal(out[0], ref[0]) and np.array_equal(out[1], ref[1])
     assert abs(out[1].sum()) < 1e-12 * np.abs(out[1]).sum()  # antisymmetric: the pair fluxes sum to zero
+
+
+@njit
+def row_by_row_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, out):
+    out[:, :] = 0.0
+    for i in range(pos.shape[0]):
+        ox = 0.0
+        oy = 0.0
+        oz = 0.0
+        for p in range(offsets[i], offsets[i + 1]):
+            j = partners[p]
+            dx, dy, dz = min_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2], H, Hinv, ortho)
+            s = radii[i] + radii[j]
+            r2 = dx * dx + dy * dy + dz * dz
+            if r2 < s * s and r2 > 0.0:
+                r = math.sqrt(r2)
+                q = 1.0 / (s * r)
+                inv_s2 = (r * q) * (r * q)
+                inv_r = s * q
+                t = -eps * (s - r) * inv_s2 * inv_r
+                c = eps * inv_s2 - t
+                wx = v[i, 0] - v[j, 0]
+                wy = v[i, 1] - v[j, 1]
+                wz = v[i, 2] - v[j, 2]
+                g = c * (dx * wx + dy * wy + dz * wz) * inv_r * inv_r
+                ox += g * dx + t * wx
+                oy += g * dy + t * wy
+                oz += g * dz + t * wz
+                out[j, 0] -= g * dx + t * wx
+                out[j, 1] -= g * dy + t * wy
+                out[j, 2] -= g * dz + t * wz
+        out[i, 0] += ox
+        out[i, 1] += oy
+        out[i, 2] += oz
+    if dim == 2:
+        out[:, 2] = 0.0
+
+
+@pytest.mark.parametrize("name,atoms", list(_states()), ids=[n for n, _ in _states()])
+def test_batched_hessian_product_is_bit_identical_to_the_row_loop(name, atoms):
+    box = box_of(atoms)
+    pos = np.ascontiguousarray(atoms.positions)
+    if box.dim == 2:
+        pos[:, 2] = 0.0
+    radii = atoms.arrays["radii"]
+    nl = VerletList(skin=0.3)
+    nl.build(pos, radii, box)
+    v = np.random.default_rng(5).standard_normal(pos.shape)
+    out, ref = np.zeros_like(pos), np.zeros_like(pos)
+    args = (pos, radii, box.H, box.Hinv, box.ortho, box.dim, nl.offsets, nl.partners, 1.0, v)
+    row_by_row_matvec(*args, ref)
+    kernels.hessian_matvec(*args, out)
+    assert np.abs(ref).max() > 0 and np.array_equal(out, ref)
