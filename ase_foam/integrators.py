@@ -130,6 +130,22 @@ def tableau(method: str):
 
 
 @njit(cache=True, nogil=True)
+def stage_state(A, s, h, pos, vol, kp, kv, ypos, yvol):
+    """The state of Runge-Kutta stage ``s``: y + h sum_q A[s, q] k_q, for positions and volumes."""
+    n = pos.shape[0]
+    for i in range(n):
+        for a in range(3):
+            acc = 0.0
+            for q in range(s):
+                acc += A[s, q] * kp[q, i, a]
+            ypos[i, a] = pos[i, a] + h * acc
+        acc = 0.0
+        for q in range(s):
+            acc += A[s, q] * kv[q, i]
+        yvol[i] = vol[i] + h * acc
+
+
+@njit(cache=True, nogil=True)
 def _rhs(
     pos,
     vol,
@@ -757,16 +773,7 @@ def advance(
         else:
             failed = False
             for s in range(1, S):
-                for i in range(n):
-                    for a in range(3):
-                        acc = 0.0
-                        for q in range(s):
-                            acc += A[s, q] * kp[q, i, a]
-                        ypos[i, a] = pos[i, a] + h * acc
-                    acc = 0.0
-                    for q in range(s):
-                        acc += A[s, q] * kv[q, i]
-                    yvol[i] = vol[i] + h * acc
+                stage_state(A, s, h, pos, vol, kp, kv, ypos, yvol)
                 e_s, offsets, partners = _rhs(
                     ypos,
                     yvol,

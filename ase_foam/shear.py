@@ -69,6 +69,7 @@ from numba import njit
 
 from . import kernels
 from .geometry import Box, FoamInputError, make_box
+from .integrators import stage_state
 from .neighbors import max_image_contacts, rebuild
 from .quasistatic import QuasistaticRipening
 from .ripening import apply_rate_law, radii_from_volumes, remove_vanished
@@ -356,16 +357,7 @@ def sheared_advance(
             cs = 0.0
             for q in range(s):
                 cs += A[s, q]
-            for i in range(n):
-                for a in range(3):
-                    acc = 0.0
-                    for q in range(s):
-                        acc += A[s, q] * kp[q, i, a]
-                    ypos[i, a] = pos[i, a] + h * acc
-                acc = 0.0
-                for q in range(s):
-                    acc += A[s, q] * kv[q, i]
-                yvol[i] = vol[i] + h * acc
+            stage_state(A, s, h, pos, vol, kp, kv, ypos, yvol)
             e_s, offsets, partners = _sheared_rhs(
                 t + cs * h, ypos, yvol, radii, inv_a, H, Hinv, dim, prm, sprm, geo, sst, skin, cell_size,
                 ref_pos, ref_rad, r_buffer, offsets, partners, kp[s], kv[s], fs, cnt, status, s > 0,
