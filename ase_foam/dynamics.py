@@ -47,10 +47,10 @@ from .geometry import (
     RADII,
     STOP_REASON,
     FoamInputError,
+    StopReason,
     box_of,
     check_stop_rule,
     refuse_constraints,
-    stop_line,
 )
 from .io import (
     DEFAULT_FRAME_PROPERTIES,
@@ -81,7 +81,7 @@ def default_dt(xi: float) -> float:
     return xi / 10.0 if xi <= 0.01 else 1e-3
 
 
-class RipeningDynamics(MolecularDynamics):
+class RipeningDynamics(StopReason, MolecularDynamics):
     """Overdamped viscous dynamics of a ripening foam.
 
     Parameters
@@ -432,22 +432,20 @@ class RipeningDynamics(MolecularDynamics):
         return dt_crit
 
     # ------------------------------------------------------------ running
-    @property
-    def stop_reason(self) -> str | None:
-        """Why the run stopped (None while it runs); setting it writes the stop line to the log."""
-        return getattr(self, "_stop_reason", None)
+    def _stop_time(self) -> float:
+        return self.get_time()
 
-    @stop_reason.setter
-    def stop_reason(self, reason: str | None) -> None:
-        first = reason is not None and getattr(self, "_stop_reason", None) is None
-        self._stop_reason = reason
-        if first and getattr(self, "_logfile", None) is not None:
-            text = stop_line(reason, self.get_time(), len(self.pos))
-            if self._logfile == "-":
-                print(text, end="")
-            elif self._log_fh is not None:
-                self._log_fh.write(text)
-                self._log_fh.flush()
+    def _stop_size(self) -> int:
+        return len(self.pos)
+
+    def _write_stop_line(self, text: str) -> None:
+        if getattr(self, "_logfile", None) is None:
+            return
+        if self._logfile == "-":
+            print(text, end="")
+        elif self._log_fh is not None:
+            self._log_fh.write(text)
+            self._log_fh.flush()
 
     @property
     def terminated(self) -> bool:

@@ -313,6 +313,29 @@ def stop_line(reason: str, time: float, n_bubbles: int) -> str:
     return f"# stopped at t = {time:.6g} with N = {n_bubbles}: {reason} ({STOP_MEANING.get(reason, 'see the error')})\n"
 
 
+class StopReason:
+    """``stop_reason``: why a run stopped (None while it runs); the first reason set writes :func:`stop_line`.
+
+    Mixed into the dynamics classes; each says where its log goes by
+    ``_write_stop_line(text)`` and what its time and size are by
+    ``_stop_time()`` and ``_stop_size()``.
+    """
+
+    @property
+    def stop_reason(self) -> str | None:
+        return getattr(self, "_stop_reason", None)
+
+    @stop_reason.setter
+    def stop_reason(self, reason: str | None) -> None:
+        first = reason is not None and getattr(self, "_stop_reason", None) is None
+        self._stop_reason = reason
+        if first:
+            self._write_stop_line(stop_line(reason, self._stop_time(), self._stop_size()))
+
+    def _write_stop_line(self, text: str) -> None:  # pragma: no cover - every user overrides it
+        raise NotImplementedError
+
+
 def check_stop_rule(rule: str) -> str:
     if rule not in STOP_RULES:
         raise ValueError(f"stop_rule={rule!r}: choose one of {STOP_RULES}")

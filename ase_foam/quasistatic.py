@@ -54,10 +54,10 @@ from .geometry import (
     RADII,
     STOP_REASON,
     MinimumImageError,
+    StopReason,
     box_of,
     check_stop_rule,
     refuse_constraints,
-    stop_line,
 )
 from .io import DEFAULT_FRAME_PROPERTIES, FoamTrajectoryError, FoamTrajectoryWriter, count_frames, read
 from .minimize import MINIMIZERS, jacobi_preconditioner, minimize, proximal_relax
@@ -66,7 +66,7 @@ from .protocols import random_positions
 from .ripening import apply_rate_law, radii_from_volumes, remove_vanished, volumes_from_radii
 
 
-class QuasistaticRipening(MolecularDynamics):
+class QuasistaticRipening(StopReason, MolecularDynamics):
     """Quasistatic ripening (QR, xi -> 0): ripen the radii at a minimum, then relax to the next one.
 
     Each step (of simulated time ``dt``) takes the contacts of the current
@@ -193,25 +193,23 @@ class QuasistaticRipening(MolecularDynamics):
     def terminated(self) -> bool:
         return self.stop_reason is not None
 
-    @property
-    def stop_reason(self) -> str | None:
-        """Why the run stopped (None while it runs); setting it writes the stop line to the log."""
-        return getattr(self, "_stop_reason", None)
+    def _stop_time(self) -> float:
+        return self.time
 
-    @stop_reason.setter
-    def stop_reason(self, reason: str | None) -> None:
-        first = reason is not None and getattr(self, "_stop_reason", None) is None
-        self._stop_reason = reason
+    def _stop_size(self) -> int:
+        return len(self.atoms)
+
+    def _write_stop_line(self, text: str) -> None:
         target = getattr(self, "_log_target", None)
-        if first and target is not None:
-            text = stop_line(reason, self.time, len(self.atoms))
-            if target == "-":
-                print(text, end="")
-            elif hasattr(target, "write"):
-                target.write(text)
-            else:
-                with open(target, "a") as fh:
-                    fh.write(text)
+        if target is None:
+            return
+        if target == "-":
+            print(text, end="")
+        elif hasattr(target, "write"):
+            target.write(text)
+        else:
+            with open(target, "a") as fh:
+                fh.write(text)
 
     def todict(self) -> dict:
         return {
