@@ -206,8 +206,13 @@ def inherent_structures(
     steps: int = 10_000_000,
     output: str | os.PathLike | None = None,
     progress: bool = False,
+    minimizer: str = "fire",
 ) -> dict[str, np.ndarray]:
     """U_IS(t): FIRE-quench a copy of every ``every``-th frame of a trajectory.
+
+    ``minimizer="fire+cg"`` hands each quench to conjugate gradients below
+    max |F| = 1e-5 (:func:`relax`): the same minimum, much faster for frames
+    far from one (late frames at large xi take FIRE millions of steps).
 
     Returns arrays ``frame``, ``time``, ``U`` (energy of the frame), ``U_IS``
     (energy of its inherent structure), ``z_IS`` (mean coordination of the IS),
@@ -239,7 +244,7 @@ def inherent_structures(
             u = np.nan
             try:
                 u = float(atoms.get_potential_energy())
-                res = relax(atoms, fmax=fmax, steps=steps)
+                res = relax(atoms, fmax=fmax, steps=steps, minimizer=minimizer)
             except MinimumImageError:
                 rows.append((k * every, t, u, np.nan, np.nan, -1, False, True))
                 continue

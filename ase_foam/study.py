@@ -251,7 +251,12 @@ def _rq(params: dict, folder: Path, source: Path | None) -> dict:
 def _is(params: dict, folder: Path, source: Path) -> dict:
     from .protocols import inherent_structures
 
-    out = inherent_structures(source / "run.traj", every=int(params.get("every", 10)), output=folder / "is.traj")
+    out = inherent_structures(
+        source / "run.traj",
+        every=int(params.get("every", 10)),
+        output=folder / "is.traj",
+        minimizer=str(params.get("minimizer", "fire")),
+    )
     (folder / "is.json").write_text(json.dumps({k: v.tolist() for k, v in out.items()}))
     return {"frames": len(out["time"]), "mean_energy_per_bubble": _is_energy_per_bubble(folder)}
 

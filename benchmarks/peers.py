@@ -7,7 +7,7 @@ Usage::
     python benchmarks/peers.py --sizes 1000 10000 --rounds 7
 
 States: 3D, phi = 0.75, Weibull radii (the paper's), random positions relaxed
-by FIRE + CG to fmax = 1e-5 (1e-4 at N >= 1e5), cached in benchmarks/_runs/.
+by FIRE + CG to fmax = 1e-5 (FIRE to 1e-3 at N >= 1e5), cached in benchmarks/_runs/.
 Every code gets the same positions, radii and box, and the same absolute
 Verlet skin (0.3 <a>). The codes are timed in alternation, ``--rounds``
 times, and each row reports the median; ratios are against ase_foam's kernel
@@ -73,7 +73,7 @@ def relaxed_state(n: int, seed: int = 0):
         return fio.read(path)
     atoms = random_foam(n, phi=0.75, dim=3, seed=seed)
     t0 = time.perf_counter()
-    res = relax(atoms, fmax=1e-5 if n < 100_000 else 1e-4, minimizer="fire+cg")
+    res = relax(atoms, fmax=1e-5 if n < 100_000 else 1e-3, minimizer="fire+cg", steps=50_000)
     print(
         f"  relaxed N = {n} in {time.perf_counter() - t0:.0f} s ({res.reason}, max force {res.max_force:.1e})",
         flush=True,

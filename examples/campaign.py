@@ -134,7 +134,8 @@ def specs(scale: str) -> list[RunSpec]:
     ]
     for xi in c["xis"]:
         src = {**base, "xi": xi, "seed": c["seeds"][0], **method(xi)}
-        runs.append(RunSpec("is", {**src, "source": "ripen", "every": c["is_every"]}))
+        quench = {"minimizer": c["minimizer"]} if "minimizer" in c else {}
+        runs.append(RunSpec("is", {**src, "source": "ripen", "every": c["is_every"], **quench}))
         for ripening in (True, False):
             runs.append(
                 RunSpec(
