@@ -51,8 +51,9 @@ from numba import njit
 
 from . import kernels
 from .calculator import BubbleCalculator, raise_if_coincident
-from .neighbors import refresh
-from .optimize import COINCIDENT, CONVERGED, FIRE, NONFINITE, REASONS, RUNNING, STALLED, UNJAMMED
+from .geometry import check_minimum_image
+from .neighbors import max_image_contacts, refresh
+from .optimize import COINCIDENT, CONVERGED, FIRE, MULTIPLE, NONFINITE, REASONS, RUNNING, STALLED, UNJAMMED
 from .optimize import _max_force_and_energy_floor as _max_force
 
 MINIMIZERS = ("fire", "fire+cg")
@@ -122,8 +123,12 @@ def cg_steps(
     energy_floor,
     maxstep,
     status,
+    half_height=-1.0,
 ):
     """Run up to ``max_steps`` PR+ CG iterations in place; returns (steps, stop, energy, offsets, partners, builds).
+
+    ``half_height > 0`` checks after every step that no pair touches through
+    two periodic images (stop MULTIPLE), as :func:`ase_foam.optimize.fire_steps`.
 
     Minimises U(r) + (prox_c / 2) |r - prox_ref|^2 (``prox_c = 0``: U alone;
     ``prox_c = xi / h``: one implicit Euler step of ``xi dr/dt = F``).
@@ -139,6 +144,7 @@ def cg_steps(
     steps = 0
     builds = 0
     stop = RUNNING
+    top1 = radii.max() if n > 0 else 0.0
     fl = forces.reshape(-1)
     dl = direction.reshape(-1)
     tl = trial.reshape(-1)
@@ -224,6 +230,9 @@ def cg_steps(
         for k in range(3 * n):
             dl[k] = zl[k] + beta * dl[k]
         steps += 1
+        if half_height > 0.0 and max_image_contacts(pos, radii, H, Hinv, ortho, dim, half_height, top1) > 1:
+            stop = MULTIPLE
+            break
     state[0] = energy
     state[1] = 1.0 if restart else 0.0
     return steps, stop, energy, offsets, partners, builds
@@ -236,13 +245,18 @@ def _run_cg(
     nl = calc.nl
     n, box = st.n, st.box
     work = np.zeros((4, n, 3))
+    top2 = float(np.sum(np.partition(st.radii, n - 2)[-2:])) if n > 1 else 0.0
+    half_height = box.min_height / 2 if top2 >= box.min_height / 2 else -1.0  # two images possible
     done, stop, energy, nl.offsets, nl.partners, builds = cg_steps(
         pos, forces, direction, work[0], work[1], work[2], st.radii, box.H, box.Hinv, box.ortho, box.dim,
         float(calc.parameters["epsilon"]), nl.skin, nl.cell_size_arg, nl.ref_positions, nl.ref_radii, nl._r_buffer,
         nl.offsets, nl.partners, minv, work[3], prox_c, prox_ref, state, steps, fmax, energy_floor, maxstep, status,
+        half_height,
     )  # fmt: skip
     nl.n_pairs = int(nl.offsets[-1])
     nl.n_builds += builds
+    if stop == MULTIPLE:
+        check_minimum_image(st.radii, box, positions=pos)  # raises MinimumImageError, naming the pair
     return done, stop, energy, builds
 
 

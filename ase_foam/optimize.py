@@ -58,10 +58,11 @@ from numba import njit
 
 from . import kernels
 from .calculator import BubbleCalculator, raise_if_coincident
-from .neighbors import refresh
+from .geometry import check_minimum_image
+from .neighbors import max_image_contacts, refresh
 
 # stop codes of the numba loop
-RUNNING, CONVERGED, UNJAMMED, STALLED, NONFINITE, COINCIDENT = 0, 1, 2, 3, 4, 5
+RUNNING, CONVERGED, UNJAMMED, STALLED, NONFINITE, COINCIDENT, MULTIPLE = 0, 1, 2, 3, 4, 5, 6
 REASONS = {
     RUNNING: "running",
     CONVERGED: "converged",
@@ -69,6 +70,7 @@ REASONS = {
     STALLED: "stalled",
     NONFINITE: "diverged",
     COINCIDENT: "coincident",
+    MULTIPLE: "multiple_contacts",
 }
 
 FIRE_DEFAULTS = {
@@ -127,8 +129,14 @@ def fire_steps(
     fmax,
     energy_floor,
     status,
+    half_height=-1.0,
 ):
     """Run up to ``max_steps`` FIRE steps in place; returns (steps, stop, energy, offsets, partners, n_builds).
+
+    ``half_height > 0`` (half the smallest box height, passed when the two
+    largest radii reach it) checks every step that no pair touches through
+    two periodic images, where the minimum-image forces stop being the
+    model's; the loop then stops with MULTIPLE.
 
     ``fstate = [dt, alpha, energy]`` and ``istate = [n_positive, n_negative,
     iteration, n_uphill]`` carry the optimiser state between calls; ``forces``
@@ -145,6 +153,7 @@ def fire_steps(
     n_builds = 0
     steps = 0
     stop = RUNNING
+    top1 = radii.max() if n > 0 else 0.0
     fl = forces.reshape(-1)
     vl = vel.reshape(-1)
     while True:
@@ -232,6 +241,9 @@ def fire_steps(
         energy = kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status)
         if status[0] >= 0:
             stop = COINCIDENT
+            break
+        if half_height > 0.0 and max_image_contacts(pos, radii, H, Hinv, ortho, dim, half_height, top1) > 1:
+            stop = MULTIPLE
             break
         if not math.isfinite(energy):
             stop = NONFINITE
@@ -604,6 +616,8 @@ class FIRE(Optimizer):
         params = self._params_array()
         status = np.full(2, -1, dtype=np.int64)
         eps = float(calc.parameters["epsilon"])
+        top2 = float(np.sum(np.partition(radii, n - 2)[-2:])) if n > 1 else 0.0
+        half_height = box.min_height / 2 if top2 >= box.min_height / 2 else -1.0  # two images possible
         if self.nsteps == 0:
             self.log(-forces.ravel())
             if self.trajectory is None or self._traj_is_empty():
@@ -647,6 +661,7 @@ class FIRE(Optimizer):
                 fmax,
                 self.energy_floor,
                 status,
+                half_height,
             )
             nl.n_pairs = int(nl.offsets[-1])
             nl.n_builds += builds
@@ -656,6 +671,9 @@ class FIRE(Optimizer):
             self._sync(atoms, calc, pos, forces, energy)
             if stop == COINCIDENT:
                 raise_if_coincident(status, pos)
+            if stop == MULTIPLE:
+                self.stop_reason = REASONS[stop]
+                check_minimum_image(radii, box, positions=pos)  # raises MinimumImageError, naming the pair
             if stop == NONFINITE:
                 raise FloatingPointError(
                     f"FIRE produced a non-finite energy after {self.nsteps + done} steps (dt={self.dt:g}); "

@@ -104,3 +104,18 @@ def test_inherent_structures_mark_a_frame_with_multiple_contacts_and_go_on():
     assert out["multiple_contacts"].tolist() == [False, True, False]
     assert np.isnan(out["U_IS"][1]) and np.isnan(out["z_IS"][1])
     assert np.all(np.isfinite(out["U_IS"][[0, 2]])) and out["U_IS"][0] == out["U_IS"][2]
+
+
+@pytest.mark.parametrize("minimizer", ["fire", "fire+cg"])
+def test_a_quench_that_reaches_multiple_contacts_stops_with_the_error(minimizer):
+    """The loops check the two-image rule while they run: minimum-image forces past it are not the model's."""
+    from ase_foam.protocols import relax
+
+    # a_i + a_j = 0.54 L at 0.44 L: one contact, whose repulsion pushes the pair past 0.46 L, where the
+    # other image touches too
+    atoms, L = grown_pair(0.44, radius_fraction=0.27, seed=2)
+    atoms.calc = BubbleCalculator()
+    assert contacts(atoms) == 1
+    with pytest.raises(MinimumImageError, match="two periodic images"):
+        relax(atoms, fmax=1e-10, steps=200_000, minimizer=minimizer)
+    assert contacts(atoms) >= 2  # stopped where it happened, not after millions of wrong steps
