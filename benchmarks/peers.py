@@ -241,14 +241,18 @@ class JaxMD:
 
 
 # ------------------------------------------------------------------ ripening step
-def euler_step_ns(atoms, ripening: bool, steps: int, xi: float = 1e-3) -> float:
-    """ns per bubble-step of the paper's explicit Euler (dt = xi / 10), with or without the ripening flux."""
+def euler_step_ns(atoms, ripening: bool, steps: int, xi: float = 1e-3, alpha: float = 0.05) -> float:
+    """ns per bubble-step of the paper's explicit Euler (dt = xi / 10), with or without the ripening flux.
+
+    ``alpha = 1e-12`` computes the whole ripening step (fluxes, rate law,
+    radii) while no bubble vanishes: the step's cost without removals.
+    """
     from ase_foam import BubbleCalculator
     from ase_foam.dynamics import RipeningDynamics
 
     a = atoms.copy()
     a.calc = BubbleCalculator()
-    dyn = RipeningDynamics(a, xi=xi, integrator="euler", ripening=ripening, stability="ignore")
+    dyn = RipeningDynamics(a, xi=xi, integrator="euler", ripening=ripening, alpha=alpha, stability="ignore")
     dyn.run(5)  # compile and warm up
     t0 = time.perf_counter()
     dyn.run(steps)
@@ -360,15 +364,29 @@ def bench(n: int, rounds: int, with_jax: bool, with_lepton: bool) -> list[dict]:
     for code in codes.values():
         if isinstance(code, Lammps):
             code.close()
+    rows.extend(euler_rows(atoms, rows[0]["ns_per_bubble"]))
+    return rows
+
+
+EULER_ROWS = {
+    "ase_foam Euler step, ripening off": (False, 0.05),
+    "ase_foam Euler step, ripening on, no removals": (True, 1e-12),
+    "ase_foam Euler step, ripening on": (True, 0.05),
+}
+
+
+def euler_rows(atoms, kernel_ns: float) -> list[dict]:
+    n = len(atoms)
     steps = max(20, int(2e6 // n))
-    for ripening in (False, True):
-        ts = [euler_step_ns(atoms, ripening, steps) for _ in range(3)]
+    rows = []
+    for label, (ripening, alpha) in EULER_ROWS.items():
+        ts = [euler_step_ns(atoms, ripening, steps, alpha=alpha) for _ in range(3)]
         rows.append(
             {
                 "n": n,
-                "code": f"ase_foam Euler step, ripening {'on' if ripening else 'off'}",
+                "code": label,
                 "ns_per_bubble": float(np.median(ts)),
-                "time_vs_ase_foam_kernel": float(np.median(ts)) / rows[0]["ns_per_bubble"],
+                "time_vs_ase_foam_kernel": float(np.median(ts)) / kernel_ns,
                 "force_error": None,
                 "energy_error": None,
                 "list_entries_per_bubble": None,
@@ -412,7 +430,22 @@ def main() -> None:
     parser.add_argument("--jax-max", type=int, default=10_000, help="largest N for JAX-MD")
     parser.add_argument("--lepton-max", type=int, default=100_000, help="largest N for lepton/sphere")
     parser.add_argument("--million", action="store_true", help="also goal 6: Euler steps at N = 1e6 vs 1e4")
+    parser.add_argument("--euler-only", action="store_true", help="re-time only the Euler rows of peers.json")
     args = parser.parse_args()
+    if args.euler_only:
+        import json
+
+        from common import RESULTS
+
+        payload = json.loads((RESULTS / "peers.json").read_text())
+        keep = [r for r in payload["rows"] if not (r["code"] in EULER_ROWS and r["n"] in args.sizes)]
+        for n in args.sizes:
+            kernel = next(r["ns_per_bubble"] for r in keep if r["n"] == n and r["code"] == AseFoam.label)
+            keep.extend(euler_rows(relaxed_state(n), kernel))
+        payload["rows"] = keep
+        payload["euler_command"] = " ".join(sys.argv)
+        write_json("peers.json", payload)
+        return
     rows = []
     extra = {}
     for n in args.sizes:

@@ -488,6 +488,7 @@ def peers_section(lines):
         "LAMMPS lepton/sphere",
         "JAX-MD",
         "ase_foam Euler step, ripening off",
+        "ase_foam Euler step, ripening on, no removals",
         "ase_foam Euler step, ripening on",
     ]
     get = {(r["n"], r["code"]): r for r in rows}
@@ -533,6 +534,7 @@ def peers_section(lines):
     order = {n: ratio(n, "ase_foam kernel, shuffled input") for n in sizes}
     euler = get.get((10_000, "ase_foam Euler step, ripening on"))
     euler_off = get.get((10_000, "ase_foam Euler step, ripening off"))
+    euler_flux = get.get((10_000, "ase_foam Euler step, ripening on, no removals"))
     big = d.get("million")
 
     def span(values):
@@ -552,8 +554,15 @@ def peers_section(lines):
         f"{yes(all(v is not None and v >= 2 for v in lammps.values()))} |",
         "| 2. ripening Euler step at most 60 ns per bubble-step at N = 1e4 | "
         + (
-            f"{euler['ns_per_bubble']:.0f} ns ({euler['ns_per_bubble'] / euler_off['ns_per_bubble']:.2f}x the step "
-            f"without ripening) | {yes(euler['ns_per_bubble'] <= 60)} |"
+            f"{euler['ns_per_bubble']:.0f} ns on a fresh relaxed foam, whose small bubbles vanish often "
+            f"({euler['ns_per_bubble'] / euler_off['ns_per_bubble']:.2f}x the step without ripening)"
+            + (
+                f"; {euler_flux['ns_per_bubble']:.0f} ns when none vanishes (alpha = 1e-12: the flux, rate law "
+                f"and radii, {euler_flux['ns_per_bubble'] / euler_off['ns_per_bubble']:.2f}x)"
+                if euler_flux
+                else ""
+            )
+            + f" | {yes(euler['ns_per_bubble'] <= 60)} |"
             if euler and euler_off
             else "not measured | |"
         ),
@@ -581,7 +590,11 @@ def peers_section(lines):
         "so no trajectory changed. What limits it now: the scalar gather and scatter (each listed pair "
         "loads two positions and stores two forces), about a third of the listed pairs being buffer pairs "
         "that are evaluated for nothing, and, for shuffled input, partners scattered in memory (no internal "
-        "spatial sort yet; LAMMPS sorts atoms every 1000 steps).",
+        "spatial sort yet; LAMMPS sorts atoms every 1000 steps). The ripening step's largest extra cost is "
+        "not the flux but removals: each vanished bubble returns the jitted loop to Python, which deletes it "
+        "from the Atoms and rebuilds the list (milliseconds at N = 1e4); doing removals inside the loop is "
+        "the next step for goal 2. `get_forces` pays a fixed ~20-30 us of ASE protocol per call (state "
+        "comparison, the calculator's copy, result copies), which dominates at N = 1e3 and fades by 1e5.",
         "",
     ]
 

@@ -31,13 +31,25 @@ def main():
         n = np.interp(data["time"], run.times, run.n_bubbles)
         ax.plot(run.times, run.energy / run.n_bubbles, lw=0.8, label="U/N")
         u_is = np.array(data["U_IS"]) / n
-        ax.plot(data["time"], np.maximum(u_is, 1e-12), "ko", ms=3, label=r"$U_{IS}/N$ (1e-12: unjammed)")
+        # late frames whose quench meets a double contact have no inherent structure (NaN rows)
+        double = np.array(data.get("multiple_contacts", [False] * len(u_is)), dtype=bool)
+        ok = np.isfinite(u_is) & ~double
+        times = np.array(data["time"])
+        ax.plot(times[ok], np.maximum(u_is[ok], 1e-12), "ko", ms=3, label=r"$U_{IS}/N$ (1e-12: unjammed)")
+        if double.any():
+            ax.plot(times[double], np.full(double.sum(), np.nanmax(run.energy / run.n_bubbles)), "rx", ms=4,
+                    label="no IS: the quench meets a double periodic contact")  # fmt: skip
         ax.set(yscale="log", xlabel="t", title=f"xi = {xi:g}")
         ax.legend(fontsize=8, frameon=False)
-        rows[f"fraction of unjammed IS, xi={xi:g}"] = (float(np.mean(data["unjammed"])), "~1 at xi = 1")
+        unjammed = np.array(data["unjammed"], dtype=bool)[ok]
+        rows[f"fraction of unjammed IS, xi={xi:g}"] = (float(np.mean(unjammed)), "~1 at xi = 1")
         rows[f"mean U/U_IS gap per bubble, xi={xi:g}"] = (
-            float(np.mean(np.array(data["U"]) / n - u_is)),
+            float(np.mean(np.array(data["U"])[ok] / n[ok] - u_is[ok])),
             "grows with xi",
+        )
+        rows[f"frames without an IS (double contact), xi={xi:g}"] = (
+            f"{int(double.sum())} of {len(u_is)}, from t = {times[double].min():g}" if double.any() else 0,
+            "the paper stops its runs there",
         )
     fig.tight_layout()
     save(fig, args.out, "fig_uis.png")
