@@ -37,9 +37,14 @@ def main():
     fig, axes = plt.subplots(1, 3, figsize=(13, 4))
     rows = {}
     rq_path = PathMSD(paths, t_min=None, drop_above=10.0, stress=False).run()
-    rq_path.plot(ax=axes[0], label="RQ (FIRE from random)", color="C3")
+    rq_path.plot(ax=axes[0], label="RQ (FIRE from random)", color="C3", fit=False)
     qr_path = PathMSD([qr_folder / "run.traj"], t_min=None, stress=False).run()
-    qr_path.plot(ax=axes[0], label="QR", color="C0")
+    qr_path.plot(ax=axes[0], label="QR", color="C0", fit=False)
+    for k, (name, res, color) in enumerate((("RQ", rq_path, "C3"), ("QR", qr_path, "C0"))):
+        d_f = res.results.fractal_dimension
+        if d_f:  # the fits in a corner: drawn on the curves, the two guides' labels collide
+            axes[0].text(0.97, 0.06 + 0.07 * k, f"{name}: slope {2 / d_f:.2f}, $D_f$ = 2/slope = {d_f:.2f}",
+                         transform=axes[0].transAxes, ha="right", fontsize=8, color=color)  # fmt: skip
     axes[0].legend(fontsize=8, frameon=False)
     axes[0].set_title("(a) path geometry", fontsize=9)
     for name, res in (("RQ", rq_path), ("QR", qr_path)):

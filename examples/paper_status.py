@@ -60,7 +60,11 @@ def table(records: list[dict]) -> list[str]:
         lines.append(f"| {r['run']} | {r['status']} | {t} | {r['n_bubbles'] or '-'} | {r['stop'] or '-'} | {w} |")
     done = [r for r in records if r["status"] == "done"]
     total = sum(r["wall_s"] or 0 for r in done) / 3600
-    lines += ["", f"{len(done)} of {len(records)} runs done, {total:.1f} h of wall time between them."]
+    lines += [
+        "",
+        f"{len(done)} of {len(records)} runs done; their last attempts took {total:.1f} h of wall time between "
+        "them (runs resumed across sessions count only their last part).",
+    ]
     return lines
 
 
