@@ -501,7 +501,9 @@ def peers_section(lines):
         "States: relaxed 3D foams (phi = 0.75, Weibull radii), the same positions, radii, box and absolute "
         f"Verlet skin ({d['skin']} <a>) for every code. Cells: ns per bubble per energy + forces call with the "
         "list reused (for the Euler rows: per bubble-step), and in brackets the time relative to ase_foam's "
-        "kernel in the same rounds (> 1: slower than ours).",
+        "kernel in the same rounds (> 1: slower than ours). The N = 1e5 state is relaxed to max |F| = 1e-3 "
+        "only (a full relaxation costs more than the benchmark)."
+        + (f" The Euler rows: `python {d['euler_command'].strip()}`." if d.get("euler_command") else ""),
         "",
         "| code | " + " | ".join(f"N = {n:,}" for n in sizes) + " | forces vs ours (max dF / max F) |",
         "|---|" + "---|" * len(sizes) + "---|",
@@ -575,7 +577,7 @@ def peers_section(lines):
         "| 6. N = 1e6 ripening step within 1.5x of N = 1e4, memory under 2 GB | "
         + (
             f"{big['ns_per_bubble_step_large']:.0f} against {big['ns_per_bubble_step_small']:.0f} ns "
-            f"({big['ratio']:.2f}x), peak {big['peak_rss_mb']:.0f} MB | "
+            f"({big['ratio']:.2f}x: removals, each O(N), on a fresh foam), peak {big['peak_rss_mb']:.0f} MB | "
             f"{yes(big['ratio'] <= 1.5 and big['peak_rss_mb'] < 2048)} |"
             if big
             else "not measured (`--million`) | |"
@@ -593,8 +595,10 @@ def peers_section(lines):
         "spatial sort yet; LAMMPS sorts atoms every 1000 steps). The ripening step's largest extra cost is "
         "not the flux but removals: each vanished bubble returns the jitted loop to Python, which deletes it "
         "from the Atoms and rebuilds the list (milliseconds at N = 1e4); doing removals inside the loop is "
-        "the next step for goal 2. `get_forces` pays a fixed ~20-30 us of ASE protocol per call (state "
-        "comparison, the calculator's copy, result copies), which dominates at N = 1e3 and fades by 1e5.",
+        "the next step for goal 2 (and, since removals grow with N and each is O(N), for goal 6). "
+        "`get_forces` pays a fixed ~20-30 us of ASE protocol per call, which dominates at N = 1e3; from 1e4 "
+        "on, the O(N) copies that ASE's contract asks for (the calculator's copy of the atoms, the result "
+        "copies) keep it near 1.4x.",
         "",
     ]
 
