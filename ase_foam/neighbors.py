@@ -332,6 +332,41 @@ def refresh(pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, 
     return offsets, partners, False
 
 
+@njit(cache=True, nogil=True)
+def drop_bubbles(offsets, partners, keep):
+    """The list without the bubbles where ``keep`` is False, renumbered; returns (offsets, partners, n_pairs).
+
+    Every remaining entry keeps its place, so the list stays what a build at
+    the reference state gave for the remaining bubbles: valid under the same
+    buffer criterion, at O(list) cost instead of a rebuild's cell binning.
+    """
+    n = keep.shape[0]
+    new_index = np.empty(n, dtype=np.int64)
+    m = 0
+    for i in range(n):
+        if keep[i]:
+            new_index[i] = m
+            m += 1
+        else:
+            new_index[i] = -1
+    new_offsets = np.empty(m + 1, dtype=np.int64)
+    out = np.empty(max(offsets[n], 1), dtype=partners.dtype)
+    q = 0
+    row = 0
+    for i in range(n):
+        if not keep[i]:
+            continue
+        new_offsets[row] = q
+        for p in range(offsets[i], offsets[i + 1]):
+            j = new_index[partners[p]]
+            if j >= 0:
+                out[q] = j
+                q += 1
+        row += 1
+    new_offsets[m] = q
+    return new_offsets, out, q
+
+
 class VerletList:
     """Buffered polydisperse half neighbour list, rebuilt only when needed.
 
@@ -403,6 +438,13 @@ class VerletList:
         if not same_array(self.ref_H, box.H):
             return True
         return max_pair_excursion(positions, radii, self.ref_positions, self.ref_radii) > self._r_buffer[0]
+
+    def drop(self, keep: np.ndarray) -> None:
+        """Remove the bubbles where ``keep`` is False (vanished ones), without a rebuild."""
+        keep = np.ascontiguousarray(keep, dtype=np.bool_)
+        self.offsets, self.partners, self.n_pairs = drop_bubbles(self.offsets, self.partners, keep)
+        self.ref_positions = np.ascontiguousarray(self.ref_positions[keep])
+        self.ref_radii = np.ascontiguousarray(self.ref_radii[keep])
 
     def update(self, positions: np.ndarray, radii: np.ndarray, box: Box) -> bool:
         """Make the list valid for this state; True if it was rebuilt."""

@@ -444,6 +444,9 @@ def main() -> None:
             keep.extend(euler_rows(relaxed_state(n), kernel))
         payload["rows"] = keep
         payload["euler_command"] = " ".join(sys.argv)
+        if args.million:
+            payload["million"] = million()
+            print(f"  N = 1e6 Euler step (ripening on): {payload['million']}", flush=True)
         write_json("peers.json", payload)
         return
     rows = []

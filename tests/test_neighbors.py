@@ -90,3 +90,30 @@ def test_weibull_and_morton_helpers():
     frac = np.random.default_rng(0).random((500, 3))
     order = morton_order(frac, 3)
     assert sorted(order.tolist()) == list(range(500))
+
+
+def test_dropping_bubbles_keeps_a_valid_list_without_a_rebuild():
+    """After removals the list is filtered and renumbered in place; the physics equals a fresh build's."""
+    from ase_foam import kernels, random_foam
+    from ase_foam.geometry import box_of
+    from ase_foam.neighbors import VerletList
+
+    atoms = random_foam(600, phi=0.8, seed=12)
+    box = box_of(atoms)
+    pos = np.ascontiguousarray(atoms.positions)
+    radii = atoms.arrays["radii"]
+    nl = VerletList(skin=0.2)
+    nl.build(pos, radii, box)
+    keep = np.ones(len(radii), dtype=bool)
+    keep[np.random.default_rng(3).choice(len(radii), 40, replace=False)] = False
+    nl.drop(keep)
+    fresh = VerletList(skin=0.2)
+    fresh.build(pos[keep], radii[keep], box)
+    status = np.full(2, -1, dtype=np.int64)
+    f_drop, f_fresh = np.zeros((keep.sum(), 3)), np.zeros((keep.sum(), 3))
+    args = (np.ascontiguousarray(pos[keep]), radii[keep], box.H, box.Hinv, box.ortho)
+    e_drop = kernels.energy_forces(*args, nl.offsets, nl.partners, 1.0, f_drop, status)
+    e_fresh = kernels.energy_forces(*args, fresh.offsets, fresh.partners, 1.0, f_fresh, status)
+    assert e_drop == pytest.approx(e_fresh, rel=1e-13)
+    assert np.allclose(f_drop, f_fresh, atol=1e-14)
+    assert nl.ref_positions.shape == (keep.sum(), 3) and not nl.needs_rebuild(pos[keep], radii[keep], box)
