@@ -538,6 +538,18 @@ def peers_section(lines):
     euler_off = get.get((10_000, "ase_foam Euler step, ripening off"))
     euler_flux = get.get((10_000, "ase_foam Euler step, ripening on, no removals"))
     big = d.get("million")
+    before = d.get("before_list_drop")  # the Euler rows as measured with a rebuild per removal
+    before_drop = ""
+    if before:
+        pairs = []
+        for r in before["rows"]:
+            now = get.get((r["n"], r["code"]))
+            if r["code"] == "ase_foam Euler step, ripening on" and now:
+                pairs.append(f"{r['ns_per_bubble']:.0f} -> {now['ns_per_bubble']:.0f} ns at N = {r['n']:,}")
+        if pairs:
+            before_drop = f", which took the step with removals from {', '.join(pairs)} (same machine, " + (
+                f"commit {before['commit']} before)"
+            )
 
     def span(values):
         v = [x for x in values.values() if x is not None]
@@ -593,9 +605,14 @@ def peers_section(lines):
         "loads two positions and stores two forces), about a third of the listed pairs being buffer pairs "
         "that are evaluated for nothing, and, for shuffled input, partners scattered in memory (no internal "
         "spatial sort yet; LAMMPS sorts atoms every 1000 steps). The ripening step's largest extra cost is "
-        "not the flux but removals: each vanished bubble returns the jitted loop to Python, which deletes it "
-        "from the Atoms and rebuilds the list (milliseconds at N = 1e4); doing removals inside the loop is "
-        "the next step for goal 2 (and, since removals grow with N and each is O(N), for goal 6). "
+        "not the flux but removals. Each vanished bubble returns the jitted loop to Python, which deletes it "
+        "from the arrays and the Atoms. Until this session it also rebuilt the list (~80 ms at N = 1e5); now "
+        "the list drops it in place (`neighbors.drop_bubbles`)"
+        + before_drop
+        + ". What is left is O(N) per removal (the Python "
+        "round trip, array compaction, and `remove_vanished` scanning every bubble for the vanished one's "
+        "contacts) while removals per step grow with N: keeping dead bubbles in place until a frame and "
+        "finding contacts through the list is the next step for goals 2 and 6. "
         "`get_forces` pays a fixed ~20-30 us of ASE protocol per call, which dominates at N = 1e3; from 1e4 "
         "on, the O(N) copies that ASE's contract asks for (the calculator's copy of the atoms, the result "
         "copies) keep it near 1.4x.",
