@@ -374,7 +374,12 @@ def cmd_is(args) -> int:
     from .protocols import inherent_structures
 
     out = inherent_structures(
-        args.source, every=args.every, fmax=args.fmax, output=args.traj, progress=not args.no_progress
+        args.source,
+        every=args.every,
+        fmax=args.fmax,
+        output=args.traj,
+        progress=not args.no_progress,
+        minimizer=args.minimizer,
     )
     table = {k: v.tolist() for k, v in out.items()}
     Path(args.output).write_text(json.dumps(table))
@@ -579,6 +584,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--every", type=int, default=1, help="quench every k-th frame")
     p.add_argument("--fmax", type=float, default=1e-10)
     p.add_argument("--traj", default=None, help="also write the inherent structures here")
+    p.add_argument(
+        "--minimizer",
+        choices=("fire", "fire+cg"),
+        default="fire",
+        help="fire (the paper's) or fire+cg: the same minima, several times faster far from one",
+    )
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("-o", "--output", default="inherent_structures.json")
     p.add_argument("--config", help="TOML file with defaults ([is] table)")

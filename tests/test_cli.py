@@ -87,6 +87,10 @@ def test_quench_and_inherent_structures(tmp_path, monkeypatch):
     assert main(["is", "run.traj", "--every", "2", "-o", "is.json", "--no-progress"]) == 0
     data = json.loads((tmp_path / "is.json").read_text())
     assert len(data["U_IS"]) == 2 and all(u_is <= u + 1e-15 for u, u_is in zip(data["U"], data["U_IS"], strict=True))
+    assert main(["is", "run.traj", "--every", "2", "-o", "is_cg.json", "--no-progress", "--minimizer", "fire+cg"]) == 0
+    cg = json.loads((tmp_path / "is_cg.json").read_text())
+    assert np.allclose(cg["U_IS"], data["U_IS"], rtol=1e-6, atol=1e-12)  # the same minima
+    assert sum(cg["steps"]) <= sum(data["steps"])
 
 
 def test_ctrl_c_stops_cleanly_and_the_run_resumes(tmp_path):
