@@ -47,11 +47,14 @@ CHUNK = 64
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs):
-    """Owners, raw separations r_i - r_j and a_i + a_j of list entries p0 .. p0+m-1.
+def _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho):
+    """Owners, separations r_i - r_j and a_i + a_j of list entries p0 .. p0+m-1.
 
-    Returns the owner of the last entry (rows are in order: the owner only
-    ever advances, and the next chunk starts its search there).
+    In a skewed box the separations are minimum images already; in an
+    orthorhombic one they are raw, and the arithmetic pass takes the image
+    with :func:`_box_image`, where it vectorises. Returns the owner of the
+    last entry (rows are in order: the owner only ever advances, and the next
+    chunk starts its search there).
     """
     end = offsets[i + 1]
     for q in range(m):
@@ -61,11 +64,24 @@ def _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs):
             end = offsets[i + 1]
         j = partners[p]
         bi[q] = i
-        bx[q] = pos[i, 0] - pos[j, 0]
-        by[q] = pos[i, 1] - pos[j, 1]
-        bz[q] = pos[i, 2] - pos[j, 2]
+        dx = pos[i, 0] - pos[j, 0]
+        dy = pos[i, 1] - pos[j, 1]
+        dz = pos[i, 2] - pos[j, 2]
+        if not ortho:
+            dx, dy, dz = min_image(dx, dy, dz, H, Hinv, ortho)
+        bx[q] = dx
+        by[q] = dy
+        bz[q] = dz
         bs[q] = radii[i] + radii[j]
     return i
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _box_image(dx, dy, dz, box):
+    """The minimum image in an orthorhombic box ``box = (lx, ly, lz, 1/lx, 1/ly, 1/lz)``, written out so
+    that a loop over a chunk vectorises (the box as scalars: loads from H inside the loop block it)."""
+    lx, ly, lz, ix, iy, iz = box
+    return dx - lx * np.rint(dx * ix), dy - ly * np.rint(dy * iy), dz - lz * np.rint(dz * iz)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -84,14 +100,13 @@ def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, st
     n = pos.shape[0]
     forces[:, :] = 0.0
     n_pairs = offsets[n]
+    box = (H[0, 0], H[1, 1], H[2, 2], Hinv[0, 0], Hinv[1, 1], Hinv[2, 2])
     bi = np.empty(CHUNK, dtype=np.int64)
     bx = np.empty(CHUNK)
     by = np.empty(CHUNK)
     bz = np.empty(CHUNK)
     bs = np.empty(CHUNK)
     bg = np.empty(CHUNK)
-    lx, ly, lz = H[0, 0], H[1, 1], H[2, 2]
-    ix, iy, iz = Hinv[0, 0], Hinv[1, 1], Hinv[2, 2]
     energy = 0.0
     coincident = 0
     i = 0
@@ -103,18 +118,13 @@ def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, st
     fzi = 0.0
     for p0 in range(0, n_pairs, CHUNK):
         m = min(CHUNK, n_pairs - p0)
-        i = _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs)
-        if not ortho:
-            for q in range(m):
-                bx[q], by[q], bz[q] = min_image(bx[q], by[q], bz[q], H, Hinv, ortho)
+        i = _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho)
         for q in range(m):
             dx = bx[q]
             dy = by[q]
             dz = bz[q]
-            if ortho:  # the minimum image of an orthorhombic box, written out: this form vectorises
-                dx -= lx * np.rint(dx * ix)
-                dy -= ly * np.rint(dy * iy)
-                dz -= lz * np.rint(dz * iz)
+            if ortho:
+                dx, dy, dz = _box_image(dx, dy, dz, box)
                 bx[q] = dx
                 by[q] = dy
                 bz[q] = dz
@@ -315,6 +325,7 @@ def forces_flux(
     forces[:, :] = 0.0
     flux[:] = 0.0
     n_pairs = offsets[n]
+    box = (H[0, 0], H[1, 1], H[2, 2], Hinv[0, 0], Hinv[1, 1], Hinv[2, 2])
     bi = np.empty(CHUNK, dtype=np.int64)
     bx = np.empty(CHUNK)
     by = np.empty(CHUNK)
@@ -324,8 +335,6 @@ def forces_flux(
     bj = np.empty(CHUNK)  # a_j
     bq = np.empty(CHUNK)  # 1/a_i - 1/a_j, then the pair flux
     bg = np.empty(CHUNK)
-    lx, ly, lz = H[0, 0], H[1, 1], H[2, 2]
-    ix, iy, iz = Hinv[0, 0], Hinv[1, 1], Hinv[2, 2]
     cross = math.pi if dim == 3 else 2.0  # A = pi h^2 (3D) or 2 h (2D)
     energy = 0.0
     coincident = 0
@@ -337,24 +346,19 @@ def forces_flux(
     qi = 0.0
     for p0 in range(0, n_pairs, CHUNK):
         m = min(CHUNK, n_pairs - p0)
-        i = _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs)
+        i = _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho)
         for q in range(m):
             a = bi[q]
             j = partners[p0 + q]
             ba[q] = radii[a]
             bj[q] = radii[j]
             bq[q] = inv_radii[a] - inv_radii[j]
-        if not ortho:
-            for q in range(m):
-                bx[q], by[q], bz[q] = min_image(bx[q], by[q], bz[q], H, Hinv, ortho)
         for q in range(m):
             dx = bx[q]
             dy = by[q]
             dz = bz[q]
             if ortho:
-                dx -= lx * np.rint(dx * ix)
-                dy -= ly * np.rint(dy * iy)
-                dz -= lz * np.rint(dz * iz)
+                dx, dy, dz = _box_image(dx, dy, dz, box)
                 bx[q] = dx
                 by[q] = dy
                 bz[q] = dz
@@ -540,6 +544,7 @@ def hessian_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, o
     n = pos.shape[0]
     out[:, :] = 0.0
     n_pairs = offsets[n]
+    box = (H[0, 0], H[1, 1], H[2, 2], Hinv[0, 0], Hinv[1, 1], Hinv[2, 2])
     bi = np.empty(CHUNK, dtype=np.int64)
     bx = np.empty(CHUNK)
     by = np.empty(CHUNK)
@@ -548,8 +553,6 @@ def hessian_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, o
     wx = np.empty(CHUNK)
     wy = np.empty(CHUNK)
     wz = np.empty(CHUNK)
-    lx, ly, lz = H[0, 0], H[1, 1], H[2, 2]
-    ix, iy, iz = Hinv[0, 0], Hinv[1, 1], Hinv[2, 2]
     i = 0
     owner = 0
     ox = 0.0
@@ -557,24 +560,19 @@ def hessian_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, o
     oz = 0.0
     for p0 in range(0, n_pairs, CHUNK):
         m = min(CHUNK, n_pairs - p0)
-        i = _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs)
+        i = _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho)
         for q in range(m):
             a = bi[q]
             j = partners[p0 + q]
             wx[q] = v[a, 0] - v[j, 0]
             wy[q] = v[a, 1] - v[j, 1]
             wz[q] = v[a, 2] - v[j, 2]
-        if not ortho:
-            for q in range(m):
-                bx[q], by[q], bz[q] = min_image(bx[q], by[q], bz[q], H, Hinv, ortho)
         for q in range(m):
             dx = bx[q]
             dy = by[q]
             dz = bz[q]
             if ortho:
-                dx -= lx * np.rint(dx * ix)
-                dy -= ly * np.rint(dy * iy)
-                dz -= lz * np.rint(dz * iz)
+                dx, dy, dz = _box_image(dx, dy, dz, box)
             r2 = dx * dx + dy * dy + dz * dz
             s = bs[q]
             touch = (r2 < s * s) & (r2 > 0.0)
