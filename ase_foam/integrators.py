@@ -146,6 +146,21 @@ def stage_state(A, s, h, pos, vol, kp, kv, ypos, yvol):
 
 
 @njit(cache=True, nogil=True)
+def forces_and_rates(
+    pos, radii, inv_a, H, Hinv, ortho, dim, offsets, partners, eps, ripen, mean_a, alpha, b_mf, kp, kv, status
+):
+    """kp <- F and kv <- dV/dt by the rate law (zero without ripening; ``inv_a`` is then unused); the energy."""
+    if ripen:
+        kernels.inverse_radii(radii, inv_a)
+        energy = kernels.forces_flux(pos, radii, inv_a, H, Hinv, ortho, dim, offsets, partners, eps, kp, kv, status)
+        apply_rate_law(kv, radii, mean_a, alpha, b_mf, kv)
+    else:
+        energy = kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, kp, status)
+        kv[:] = 0.0
+    return energy
+
+
+@njit(cache=True, nogil=True)
 def _rhs(
     pos,
     vol,
@@ -186,15 +201,11 @@ def _rhs(
     if rebuilt:
         cnt[C_BUILDS] += 1
     cnt[C_EVALS] += 1
-    eps = prm[P_EPS]
-    if prm[P_RIPEN] > 0.0:
-        inv = np.empty(pos.shape[0])
-        kernels.inverse_radii(radii, inv)
-        energy = kernels.forces_flux(pos, radii, inv, H, Hinv, ortho, dim, offsets, partners, eps, kp, kv, status)
-        apply_rate_law(kv, radii, mean_a, prm[P_ALPHA], prm[P_BMF], kv)
-    else:
-        energy = kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, kp, status)
-        kv[:] = 0.0
+    ripen = prm[P_RIPEN] > 0.0
+    energy = forces_and_rates(
+        pos, radii, np.empty(pos.shape[0] if ripen else 0), H, Hinv, ortho, dim, offsets, partners,
+        prm[P_EPS], ripen, mean_a, prm[P_ALPHA], prm[P_BMF], kp, kv, status,
+    )  # fmt: skip
     inv_xi = 1.0 / prm[P_XI]
     n = pos.shape[0]
     for i in range(n):

@@ -67,12 +67,11 @@ import numpy as np
 from ase import Atoms
 from numba import njit
 
-from . import kernels
 from .geometry import Box, FoamInputError, make_box
-from .integrators import stage_state
+from .integrators import forces_and_rates, stage_state
 from .neighbors import max_image_contacts, rebuild
 from .quasistatic import QuasistaticRipening
-from .ripening import apply_rate_law, radii_from_volumes, remove_vanished
+from .ripening import radii_from_volumes, remove_vanished
 
 # protocol kinds in the numba parameter array ``sprm``
 STEADY, OSCILLATORY = 0, 1
@@ -305,14 +304,10 @@ def _sheared_rhs(
         sst[S_SMAX] = 2.0 * radii.max() if n else 0.0
         cnt[_C_BUILDS] += 1
     cnt[_C_EVALS] += 1
-    eps = prm[_P_EPS]
-    if ripen:
-        kernels.inverse_radii(radii, inv_a)
-        energy = kernels.forces_flux(pos, radii, inv_a, H, Hinv, ortho, dim, offsets, partners, eps, kp, kv, status)
-        apply_rate_law(kv, radii, mean_a, prm[_P_ALPHA], prm[_P_BMF], kv)
-    else:
-        energy = kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, kp, status)
-        kv[:] = 0.0
+    energy = forces_and_rates(
+        pos, radii, inv_a, H, Hinv, ortho, dim, offsets, partners, prm[_P_EPS], ripen, mean_a,
+        prm[_P_ALPHA], prm[_P_BMF], kp, kv, status,
+    )  # fmt: skip
     inv_xi = 1.0 / prm[_P_XI]
     gd = _gamma_dot(sprm, t)
     for i in range(n):
