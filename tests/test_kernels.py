@@ -7,7 +7,7 @@ import pytest
 from numba import njit
 
 from ase_foam import kernels, random_foam
-from ase_foam.geometry import box_of
+from ase_foam.calculator import foam_state
 from ase_foam.neighbors import VerletList, min_image
 
 
@@ -56,15 +56,17 @@ def _states():
     yield "triclinic", tilted
 
 
+def _listed(atoms, skin):
+    """The kernels' arrays for ``atoms`` (2D: z = 0) and a Verlet list built on them."""
+    st = foam_state(atoms)
+    nl = VerletList(skin=skin)
+    nl.build(st.positions, st.radii, st.box)
+    return st.positions, st.radii, st.box, nl
+
+
 @pytest.mark.parametrize("name,atoms", list(_states()), ids=[n for n, _ in _states()])
 def test_batched_energy_forces_is_bit_identical_to_the_row_loop(name, atoms):
-    box = box_of(atoms)
-    pos = np.ascontiguousarray(atoms.positions)
-    if box.dim == 2:
-        pos[:, 2] = 0.0
-    radii = atoms.arrays["radii"]
-    nl = VerletList(skin=0.3)
-    nl.build(pos, radii, box)
+    pos, radii, box, nl = _listed(atoms, skin=0.3)
     assert np.diff(nl.offsets).max() > (kernels.CHUNK if name == "long row" else 0)
     f_ref = np.zeros_like(pos)
     f = np.zeros_like(pos)
@@ -120,16 +122,11 @@ def row_by_row_flux(pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partner
 
 @pytest.mark.parametrize("name,atoms", list(_states()), ids=[n for n, _ in _states()])
 def test_batched_forces_flux_is_bit_identical_to_the_row_loop(name, atoms):
-    box = box_of(atoms)
-    pos = np.ascontiguousarray(atoms.positions)
-    if box.dim == 2:
-        pos[:, 2] = 0.0
-    radii = atoms.arrays["radii"].copy()
+    pos, radii, box, nl = _listed(atoms, skin=0.1)
+    radii = radii.copy()
     radii[[3, 11]] = 0.0  # bubbles that vanished within a multi-stage step take no part
     inv = np.zeros_like(radii)
     kernels.inverse_radii(radii, inv)
-    nl = VerletList(skin=0.1)
-    nl.build(pos, np.where(radii > 0, radii, atoms.arrays["radii"]), box)
     out = [np.zeros_like(pos), np.zeros(len(radii))]
     ref = [np.zeros_like(pos), np.zeros(len(radii))]
     status = np.full(2, -1, dtype=np.int64)
@@ -180,13 +177,7 @@ def row_by_row_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v
 
 @pytest.mark.parametrize("name,atoms", list(_states()), ids=[n for n, _ in _states()])
 def test_batched_hessian_product_is_bit_identical_to_the_row_loop(name, atoms):
-    box = box_of(atoms)
-    pos = np.ascontiguousarray(atoms.positions)
-    if box.dim == 2:
-        pos[:, 2] = 0.0
-    radii = atoms.arrays["radii"]
-    nl = VerletList(skin=0.3)
-    nl.build(pos, radii, box)
+    pos, radii, box, nl = _listed(atoms, skin=0.3)
     v = np.random.default_rng(5).standard_normal(pos.shape)
     out, ref = np.zeros_like(pos), np.zeros_like(pos)
     args = (pos, radii, box.H, box.Hinv, box.ortho, box.dim, nl.offsets, nl.partners, 1.0, v)
