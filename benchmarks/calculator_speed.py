@@ -34,7 +34,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import DOCS_IMG, machine, single_thread, time_call, write_json  # noqa: E402
+from common import DOCS_IMG, cost_chart, machine, single_thread, time_call, write_json  # noqa: E402
 
 single_thread()
 
@@ -167,12 +167,6 @@ def peak_memory_subprocess(n: int) -> float:
 
 
 def chart(rows: list[dict], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
     styles = {
         "kernel": ("ase_foam kernel (list reused)", "C0", "o-"),
         "kernel+rebuild": ("ase_foam kernel + rebuild", "C0", "s--"),
@@ -180,19 +174,15 @@ def chart(rows: list[dict], path: Path) -> None:
         "ase_only": ("ASE neighbor_list + numpy", "C3", "v-"),
         "jax_md": ("JAX-MD (CPU, float64)", "C1", "D-"),
     }
-    for row, (label, color, style) in styles.items():
-        sel = sorted((r for r in rows if r["row"] == row), key=lambda r: r["n"])
-        if sel:
-            ax.plot([r["n"] for r in sel], [r["ns_per_bubble"] for r in sel], style, color=color, label=label)
-    ax.axhline(30, color="grey", lw=0.8, ls=":")
-    ax.text(1.1e3, 33, "target 30 ns", color="grey", fontsize=8)
-    ax.set(xscale="log", yscale="log", xlabel="bubbles N", ylabel="ns per bubble per energy+forces call")
-    ax.set_title("Energy + forces, 3D, phi = 0.75, one thread", fontsize=10)
-    ax.legend(fontsize=8, frameon=False)
-    ax.grid(True, which="both", alpha=0.2)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130)
+
+    def target(ax):
+        ax.axhline(30, color="grey", lw=0.8, ls=":")
+        ax.text(1.1e3, 33, "target 30 ns", color="grey", fontsize=8)
+
+    cost_chart(
+        rows, "row", styles, path, "ns per bubble per energy+forces call",
+        "Energy + forces, 3D, phi = 0.75, one thread", decorate=target,
+    )  # fmt: skip
 
 
 def main() -> None:

@@ -58,3 +58,29 @@ def single_thread() -> None:
     for var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+
+
+def cost_chart(rows, key: str, styles: dict, path: Path, ylabel: str, title: str, decorate=None) -> None:
+    """Cost per bubble against N, log-log, one line per ``styles`` entry: {value of row[key]: (label, color, style)}.
+
+    ``decorate(ax)`` adds what a chart has of its own (a target line, say) before the legend.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for value, (label, color, style) in styles.items():
+        sel = sorted((r for r in rows if r[key] == value), key=lambda r: r["n"])
+        if sel:
+            ax.plot([r["n"] for r in sel], [r["ns_per_bubble"] for r in sel], style, color=color, label=label)
+    if decorate is not None:
+        decorate(ax)
+    ax.set(xscale="log", yscale="log", xlabel="bubbles N", ylabel=ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8, frameon=False)
+    ax.grid(True, which="both", alpha=0.2)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)

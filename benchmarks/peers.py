@@ -51,7 +51,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import DOCS_IMG, machine, single_thread, write_json  # noqa: E402
+from common import DOCS_IMG, cost_chart, machine, single_thread, write_json  # noqa: E402
 
 single_thread()
 
@@ -396,30 +396,20 @@ def euler_rows(atoms, kernel_ns: float) -> list[dict]:
 
 
 def chart(rows: list[dict], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     styles = {
-        "ase_foam kernel": ("C0", "o-"),
-        "ase_foam get_forces": ("C0", "s--"),
-        "LAMMPS harmonic/cut, 64 types": ("C3", "v-"),
-        "LAMMPS lepton/sphere": ("C3", "^:"),
-        "JAX-MD": ("C1", "D-"),
+        label: (label, color, style)
+        for label, color, style in (
+            ("ase_foam kernel", "C0", "o-"),
+            ("ase_foam get_forces", "C0", "s--"),
+            ("LAMMPS harmonic/cut, 64 types", "C3", "v-"),
+            ("LAMMPS lepton/sphere", "C3", "^:"),
+            ("JAX-MD", "C1", "D-"),
+        )
     }
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for label, (color, style) in styles.items():
-        sel = sorted((r for r in rows if r["code"] == label), key=lambda r: r["n"])
-        if sel:
-            ax.plot([r["n"] for r in sel], [r["ns_per_bubble"] for r in sel], style, color=color, label=label)
-    ax.set(xscale="log", yscale="log", xlabel="bubbles N", ylabel="ns per bubble (energy + forces, list reused)")
-    ax.set_title("Same relaxed 3D foams (phi = 0.75), one thread, codes alternated", fontsize=10)
-    ax.legend(fontsize=8, frameon=False)
-    ax.grid(True, which="both", alpha=0.2)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130)
+    cost_chart(
+        rows, "code", styles, path, "ns per bubble (energy + forces, list reused)",
+        "Same relaxed 3D foams (phi = 0.75), one thread, codes alternated",
+    )  # fmt: skip
 
 
 def main() -> None:
