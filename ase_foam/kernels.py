@@ -281,20 +281,21 @@ def overlap_area(r2, inv_r2, ai, aj, dim):
     a_small^2, which includes one bubble inside the other) the area saturates
     at the smaller bubble's full cross-section, pi a_small^2 (2 a_small in 2D).
     This keeps A_ij continuous and monotone in r; see docs/model.md.
+    Written with selects rather than an early return, so that the chunked
+    :func:`forces_flux` vectorises a loop that calls it.
     """
     big = ai if ai >= aj else aj
     small = aj if ai >= aj else ai
-    if r2 <= big * big - small * small:
-        if dim == 3:
-            return math.pi * small * small
-        return 2.0 * small
     q = r2 + ai * ai - aj * aj
     h2 = ai * ai - 0.25 * q * q * inv_r2
-    if h2 < 0.0:
-        h2 = 0.0
+    h2 = 0.0 if h2 < 0.0 else h2
     if dim == 3:
-        return math.pi * h2
-    return 2.0 * math.sqrt(h2)
+        full = math.pi * small * small
+        lens = math.pi * h2
+    else:
+        full = 2.0 * small
+        lens = 2.0 * math.sqrt(h2)
+    return full if r2 <= big * big - small * small else lens
 
 
 @njit(cache=True, nogil=True)
@@ -317,9 +318,9 @@ def forces_flux(
     velocities of the overdamped dynamics without another pass). A bubble that
     vanished within a multi-stage step (a = 0) takes no part.
 
-    Chunked like :func:`energy_forces` (gather, branch-free arithmetic with the
-    contact area of :func:`overlap_area` written as selects, scatter), and
-    bit-identical to the row-by-row loop with branches.
+    Chunked like :func:`energy_forces` (gather, branch-free arithmetic with
+    :func:`overlap_area`, scatter), and bit-identical to the row-by-row loop
+    with branches.
     """
     n = pos.shape[0]
     forces[:, :] = 0.0
@@ -335,7 +336,6 @@ def forces_flux(
     bj = np.empty(CHUNK)  # a_j
     bq = np.empty(CHUNK)  # 1/a_i - 1/a_j, then the pair flux
     bg = np.empty(CHUNK)
-    cross = math.pi if dim == 3 else 2.0  # A = pi h^2 (3D) or 2 h (2D)
     energy = 0.0
     coincident = 0
     i = 0
@@ -373,15 +373,7 @@ def forces_flux(
             touch = (r2 < s * s) & live & (r2 > 0.0)
             coincident += (r2 == 0.0) & live
             ov = (s - r) * (r * inv_sr) if touch else 0.0
-            small = aj if ai >= aj else ai
-            big = ai if ai >= aj else aj
-            c = r2 + ai * ai - aj * aj
-            h2 = ai * ai - 0.25 * c * c * (inv_r * inv_r)
-            h2 = h2 if h2 > 0.0 else 0.0
-            # the same operations, in the same order, as overlap_area: bit-identical areas
-            lens = cross * h2 if dim == 3 else cross * np.sqrt(h2)
-            full = cross * small * small if dim == 3 else cross * small
-            area = full if r2 <= big * big - small * small else lens
+            area = overlap_area(r2, inv_r * inv_r, ai, aj, dim)
             bq[q] = bq[q] * area if touch else 0.0
             bs[q] = ov * ov
             bg[q] = eps * ov * inv_sr * force_scale if touch else 0.0
