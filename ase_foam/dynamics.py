@@ -76,6 +76,9 @@ class UnstableTimeStepError(ValueError):
     """dt exceeds the explicit stability limit predicted from lambda_max."""
 
 
+REMOVAL_RECORDS = 4096
+
+
 def default_dt(xi: float) -> float:
     """The paper's step: xi/10 for xi <= 0.01, else 0.001 (SI, Integration and stability)."""
     return xi / 10.0 if xi <= 0.01 else 1e-3
@@ -333,7 +336,10 @@ class RipeningDynamics(StopReason, MolecularDynamics):
         self.yvol = np.zeros(n)
         self.rad_before = np.zeros(n)
         self.dprev = np.zeros((n, 3))
-        self.removed = np.zeros(256, dtype=np.int64)
+        # removals recorded by the numba loops (index, and t / last radius / step within the call);
+        # the loop returns to Python before half of it is used, so one step can never overflow it
+        self.removed = np.zeros(REMOVAL_RECORDS, dtype=np.int64)
+        self.rem_info = np.zeros((REMOVAL_RECORDS, 3))
         self.status = np.full(2, -1, dtype=np.int64)
         self.cnt[I.C_HAVEK1] = 0
         self.fs[I.F_MEANA] = float(self.radii.mean()) if n else 0.0
@@ -355,6 +361,7 @@ class RipeningDynamics(StopReason, MolecularDynamics):
         prm[I.P_CGMAX] = 500
         prm[I.P_HALFH] = self.box.min_height / 2.0
         prm[I.P_STOPRULE] = 1.0 if self.stop_rule == "contacts" else 0.0
+        prm[I.P_MINB] = self.min_bubbles
         prm[I.P_DTMIN] = 1e-12 * max(self.xi, 1e-3)
         prm[I.P_DTMAX] = np.inf
         self.prm = prm
@@ -561,20 +568,25 @@ class RipeningDynamics(StopReason, MolecularDynamics):
                 self.rad_before,
                 self.dprev,
                 self.removed,
+                self.rem_info,
                 self.status,
                 max_steps - total,
             )
             self.nl.n_pairs = int(self.nl.offsets[-1])
+            steps_before = self.nsteps
             total += steps
             self.nsteps += steps
             if self.integrator not in I.ADAPTIVE:
                 # t = t0 + n dt exactly, instead of a sum of n rounded increments
                 self.fs[I.F_T] = self._t_origin + (self.nsteps - self._n_origin) * self.dt
+            if stop == I.COINCIDENT:
+                raise_if_coincident(self.status, self.pos)  # indices of this call's arrays
+            if n_removed:
+                self._compact(n_removed, steps_before)
+            if stop == I.TOO_FEW or len(self.pos) < self.min_bubbles:
+                self.stop_reason = "too_few"
+                break
             if stop == I.REMOVAL:
-                self._compact(n_removed)
-                if len(self.pos) < self.min_bubbles:
-                    self.stop_reason = "too_few"
-                    break
                 continue
             if stop == I.RUNNING:
                 break
@@ -630,14 +642,30 @@ class RipeningDynamics(StopReason, MolecularDynamics):
             )
         raise RuntimeError(f"unexpected stop {reason}")
 
-    def _compact(self, n_removed: int) -> None:
-        """Drop vanished bubbles (volume set to 0 by the numba loop) from arrays and atoms."""
+    def _compact(self, n_removed: int, steps_before: int) -> None:
+        """Drop the bubbles that vanished in the last numba call (left there with volume 0).
+
+        Positions, volumes, radii, ids, the list (in place, no rebuild), the
+        last step's displacements and the stage slopes are compacted alike,
+        so f(y) at hand stays valid (a vanished bubble contributes exactly
+        nothing) and the run goes on as if the bubbles had never been there.
+        """
         gone = np.flatnonzero(self.vol <= 0.0)
-        t = self.get_time()
-        for k in gone:
-            self.removals.append((t, int(self.ids[k]), float(self.rad_before[k])))
+        recorded = min(n_removed, len(self.removed))
+        when = {}
+        for m in range(recorded):
+            t, a_last, step = self.rem_info[m]
+            if self.integrator not in I.ADAPTIVE:
+                t = self._t_origin + (steps_before + int(step) - self._n_origin) * self.dt
+            when[int(self.removed[m])] = (float(t), float(a_last))
+        # in the order they vanished; a loop that stopped on a full record keeps the
+        # last step's radii in rad_before
+        t_now = self.get_time()
+        order = list(when) + [int(k) for k in gone if int(k) not in when]
+        for k in order:
+            t, a_last = when.get(k, (t_now, float(self.rad_before[k])))
+            self.removals.append((t, int(self.ids[k]), a_last))
         keep = self.vol > 0.0
-        # the list drops the vanished bubbles in place: a rebuild here cost ~80 ms per removal at N = 1e5
         self.nl.drop(keep)
         self.pos = np.ascontiguousarray(self.pos[keep])
         self.vol = np.ascontiguousarray(self.vol[keep])
@@ -645,9 +673,14 @@ class RipeningDynamics(StopReason, MolecularDynamics):
         self.ids = self.ids[keep]
         del self.atoms[gone.tolist()]
         self._sync_atoms()
-        dprev = self.dprev[keep]
+        have_k1, mean_a = self.cnt[I.C_HAVEK1], self.fs[I.F_MEANA]
+        kp, kv, dprev = self.kp[:, keep], self.kv[:, keep], self.dprev[keep]
         self._allocate(rebuild=False)
-        self.dprev = np.ascontiguousarray(dprev)
+        self.kp[:] = kp
+        self.kv[:] = kv
+        self.dprev[:] = dprev
+        self.cnt[I.C_HAVEK1] = have_k1
+        self.fs[I.F_MEANA] = mean_a  # the loop's <a> of the live bubbles
         self.calc.results = {}
         self.calc.atoms = None
 

@@ -58,7 +58,7 @@ from numba import njit
 
 from . import kernels
 from .neighbors import max_image_contacts, max_pair_excursion, rebuild, refresh
-from .ripening import apply_rate_law, radii_from_volumes, remove_vanished
+from .ripening import apply_rate_law, radii_from_volumes, remove_vanished_listed
 
 EULER, HEUN, RK4, BS23, ROS1, ROS2 = 0, 1, 2, 3, 4, 5
 METHODS = {"euler": EULER, "heun": HEUN, "rk4": RK4, "bs23": BS23, "ros1": ROS1, "ros2": ROS2}
@@ -85,7 +85,8 @@ STOP_REASONS = {
 # indices into the float parameter array ``prm``
 P_XI, P_ALPHA, P_BMF, P_EPS, P_RIPEN, P_RTOL, P_MAXDISP, P_OSC, P_CGTOL, P_CGMAX, P_HALFH, P_DTMIN, P_DTMAX = range(13)
 P_STOPRULE = 13  # 0: stop when a_1 + a_2 >= half the box height; 1: when a pair touches through two images
-N_PRM = 14
+P_MINB = 14  # stop (TOO_FEW) when fewer live bubbles remain
+N_PRM = 15
 # indices into the float state ``fs``
 F_T, F_DT, F_ENERGY, F_TSTOP, F_MEANA, F_KSTALL = range(6)
 N_FS = 6
@@ -440,6 +441,7 @@ def _euler_loop(
     rad_before,
     dprev,
     removed,
+    rem_info,
     status,
     max_steps,
 ):
@@ -497,6 +499,7 @@ def _euler_loop(
         top2 = 0.0
         e1 = -np.inf
         e2 = -np.inf
+        eb_max = -np.inf
         vanished = False
         for i in range(n):
             kx = kp0[i, 0]
@@ -544,6 +547,9 @@ def _euler_loop(
             ey = pos[i, 1] - ref_pos[i, 1]
             ez = pos[i, 2] - ref_pos[i, 2]
             e = math.sqrt(ex * ex + ey * ey + ez * ez) + (a - ref_rad[i])
+            eb = e + (rad_before[i] - a)  # the same with the radius before the step: the removal's contact test
+            if eb > eb_max:
+                eb_max = eb
             if e > e1:
                 e2 = e1
                 e1 = e
@@ -565,13 +571,31 @@ def _euler_loop(
             stop = DIVERGED
             break
         if vanished:
-            n_removed = remove_vanished(vol, pos, rad_before, H, Hinv, ortho, removed, n_removed)
-            stop = REMOVAL
-            break
+            # the vanished bubbles stay in place with a = 0 (the kernels skip them) until the
+            # caller drops them; the volumes their removal changed give new radii, <a> and excursion
+            n_removed, d_radii, everyone = remove_vanished_listed(
+                vol, pos, rad_before, radii, inv_a, dim, H, Hinv, ortho, offsets, partners, ref_pos, ref_rad,
+                r_buffer, eb_max, removed, rem_info, n_removed, fs[F_T], steps,
+            )  # fmt: skip
+            if everyone:
+                mean_a, top1, top2 = radii_from_volumes(vol, radii, dim)
+                fs[F_MEANA] = mean_a
+                kernels.inverse_radii(radii, inv_a)
+                excursion = max_pair_excursion(pos, radii, ref_pos, ref_rad)
+            elif live > 0:
+                # the contacts shrank (the residual is negative): top1, top2 and the excursion
+                # stay upper bounds; <a> follows the radius changes
+                fs[F_MEANA] = (sum_a + d_radii) / live
+            if n_removed >= removed.shape[0] // 2:
+                stop = REMOVAL  # the caller drains the records
+                break
+            if n - n_removed < prm[P_MINB]:
+                stop = TOO_FEW
+                break
         if ripen and top1 + top2 >= prm[P_HALFH] and _ends_run(pos, radii, H, Hinv, ortho, dim, prm, top1):
             stop = SPANNING
             break
-    if cnt[C_HAVEK1] == 0 and stop != COINCIDENT and stop != DIVERGED and stop != REMOVAL:
+    if cnt[C_HAVEK1] == 0 and stop != COINCIDENT and stop != DIVERGED:
         offsets, partners = _fused_eval(
             pos, radii, inv_a, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer,
             offsets, partners, excursion, eps, xi, ripen, kp0, kv0, fs, cnt, status,
@@ -609,6 +633,7 @@ def advance(
     rad_before,
     dprev,
     removed,
+    rem_info,
     status,
     max_steps,
 ):
@@ -642,6 +667,7 @@ def advance(
             rad_before,
             dprev,
             removed,
+            rem_info,
             status,
             max_steps,
         )
@@ -839,7 +865,8 @@ def advance(
                         acc += be[q] * kv[q, i]
                     sc_v = rtol * max(abs(vol[i]), 1e-12)
                     err2 += (h * acc / sc_v) ** 2
-                err = math.sqrt(err2 / max(n * (dim + 1), 1))
+                # vanished bubbles still in the arrays contribute nothing and do not count
+                err = math.sqrt(err2 / max((n - n_removed) * (dim + 1), 1))
                 if not math.isfinite(err) or err > 1.0:
                     radii[:] = rad_before  # the stages left their own radii behind
                     cnt[C_REJECTED] += 1
@@ -898,18 +925,26 @@ def advance(
                 vanished = True
                 break
         if vanished:
-            n_removed = remove_vanished(vol, pos, rad_before, H, Hinv, ortho, removed, n_removed)
+            # radii, <a> and the top two follow from the volumes below
+            n_removed, _, _ = remove_vanished_listed(
+                vol, pos, rad_before, radii, kv[1, :0], dim, H, Hinv, ortho, offsets, partners, ref_pos, ref_rad,
+                r_buffer, np.nan, removed, rem_info, n_removed, fs[F_T], steps,
+            )  # fmt: skip
             cnt[C_HAVEK1] = 0
-            stop = REMOVAL
-            break
+            if n_removed >= removed.shape[0] // 2:
+                stop = REMOVAL
+                break
         if prm[P_RIPEN] > 0.0:
             mean_a, top1, top2 = radii_from_volumes(vol, radii, dim)
             fs[F_MEANA] = mean_a
             if top1 + top2 >= prm[P_HALFH] and _ends_run(pos, radii, H, Hinv, ortho, dim, prm, top1):
                 stop = SPANNING
                 break
+            if vanished and n - n_removed < prm[P_MINB]:
+                stop = TOO_FEW
+                break
         radii_valid = True
-    if cnt[C_HAVEK1] == 0 and stop != COINCIDENT and stop != DIVERGED and stop != REMOVAL:
+    if cnt[C_HAVEK1] == 0 and stop != COINCIDENT and stop != DIVERGED:
         # leave f(y) and the energy of the final state for the caller (and the next step)
         fs[F_ENERGY], offsets, partners = _rhs(
             pos,

@@ -204,6 +204,8 @@ def build_half_list(pos, radii, H, Hinv, ortho, dim, r_buffer, cell_size, partne
     for i in range(n):
         offsets[i] = m_pairs
         ai = radii[i]
+        if ai <= 0.0:
+            continue  # a vanished bubble (a = 0) waiting to be dropped has no pairs
         xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
         reach = 2.0 * ai + r_buffer
         reach2 = reach * reach
@@ -239,6 +241,8 @@ def build_half_list(pos, radii, H, Hinv, ortho, dim, r_buffer, cell_size, partne
                     c = (cx * ny + cy) * nz + cz
                     for p in range(cell_start[c], cell_start[c + 1]):
                         aj = srad[p]
+                        if aj <= 0.0:
+                            continue
                         if aj > ai or (aj == ai and members[p] >= i):
                             break  # sorted by (radius, index): nothing smaller follows
                         dx, dy, dz = min_image(xi - spos[p, 0], yi - spos[p, 1], zi - spos[p, 2], H, Hinv, ortho)
@@ -311,8 +315,14 @@ def rebuild(pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, 
     ``r_buffer = skin * <a>`` and, for ``cell_size <= 0``, ``l_c = 3 <a>``, both
     from the current mean radius. Returns (offsets, partners, n_pairs).
     """
-    n = pos.shape[0]
-    mean_a = radii.mean() if n > 0 else 1.0
+    # <a> of the live bubbles: vanished ones (a = 0) may wait in the arrays to be dropped
+    total = 0.0
+    live = 0
+    for i in range(pos.shape[0]):
+        if radii[i] > 0.0:
+            total += radii[i]
+            live += 1
+    mean_a = total / live if live > 0 else 1.0
     r_buffer[0] = skin * mean_a
     l_c = cell_size if cell_size > 0.0 else 3.0 * mean_a
     offsets, partners, m = build_half_list(pos, radii, H, Hinv, ortho, dim, r_buffer[0], l_c, partners)

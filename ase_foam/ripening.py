@@ -19,6 +19,13 @@ where it still had a radius) in proportion to their volumes, or from all
 bubbles if it touched none, so the total volume is conserved exactly.
 Removals are recorded (time, id, last radius).
 
+Inside the integrators' loops a vanished bubble stays in the arrays with
+volume and radius exactly 0 (every pair kernel skips it) until the loop
+returns to Python, which drops all of them at once; its contacts are found
+through the Verlet list (:func:`remove_vanished_listed`), so a removal costs
+O(contacts) plus a scan of the partner array, not a return to Python, array
+compaction and a search of every bubble.
+
 De = xi alpha / eps is the ripening Deborah number (SI, dimensionless group
 analysis): viscous relaxation time over ripening time.
 """
@@ -90,6 +97,35 @@ def _touching(k, i, pos, radii_before, H, Hinv, ortho):
 
 
 @njit(cache=True, nogil=True)
+def _share_with_all(vol, residual):
+    """Take ``residual`` from every live bubble in proportion to its volume."""
+    share = 0.0
+    for i in range(vol.shape[0]):
+        if vol[i] > 0.0:
+            share += vol[i]
+    if share > 0.0:
+        for i in range(vol.shape[0]):
+            if vol[i] > 0.0:
+                vol[i] += residual * vol[i] / share
+
+
+@njit(cache=True, nogil=True)
+def _share_with_contacts(k, vol, pos, radii_before, H, Hinv, ortho, residual):
+    """Take ``residual`` from the live bubbles touching k (searched among all), or from all if none."""
+    n = vol.shape[0]
+    share = 0.0
+    for i in range(n):
+        if i != k and vol[i] > 0.0 and _touching(k, i, pos, radii_before, H, Hinv, ortho):
+            share += vol[i]
+    if share > 0.0:
+        for i in range(n):
+            if vol[i] > 0.0 and _touching(k, i, pos, radii_before, H, Hinv, ortho):
+                vol[i] += residual * vol[i] / share
+    else:
+        _share_with_all(vol, residual)
+
+
+@njit(cache=True, nogil=True)
 def remove_vanished(vol, pos, radii_before, H, Hinv, ortho, removed, n_removed):
     """Zero the volume of every bubble with vol <= 0, redistributing its residual.
 
@@ -104,20 +140,121 @@ def remove_vanished(vol, pos, radii_before, H, Hinv, ortho, removed, n_removed):
             continue
         residual = vol[k]
         vol[k] = 0.0
-        share = 0.0
-        for i in range(n):
-            if i != k and vol[i] > 0.0 and _touching(k, i, pos, radii_before, H, Hinv, ortho):
-                share += vol[i]
-        touching = share > 0.0
-        if not touching:
-            for i in range(n):
-                if vol[i] > 0.0:
-                    share += vol[i]
-        if share > 0.0:
-            for i in range(n):
-                if vol[i] > 0.0 and (not touching or _touching(k, i, pos, radii_before, H, Hinv, ortho)):
-                    vol[i] += residual * vol[i] / share
+        _share_with_contacts(k, vol, pos, radii_before, H, Hinv, ortho, residual)
         if n_removed < removed.shape[0]:
             removed[n_removed] = k
         n_removed += 1
     return n_removed
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _buffer_excursion(k, pos, radii_before, ref_pos, ref_rad):
+    dx = pos[k, 0] - ref_pos[k, 0]
+    dy = pos[k, 1] - ref_pos[k, 1]
+    dz = pos[k, 2] - ref_pos[k, 2]
+    return math.sqrt(dx * dx + dy * dy + dz * dz) + (radii_before[k] - ref_rad[k])
+
+
+@njit(cache=True, nogil=True)
+def largest_buffer_excursion(pos, radii_before, ref_pos, ref_rad):
+    """max_i |r_i - r_i^ref| + (a_i^before - a_i^ref): how far the list's buffer is used at (pos, a^before)."""
+    top = -np.inf
+    for i in range(pos.shape[0]):
+        e = _buffer_excursion(i, pos, radii_before, ref_pos, ref_rad)
+        if e > top:
+            top = e
+    return top
+
+
+@njit(cache=True, nogil=True)
+def _listed_contacts(k, vol, pos, radii_before, H, Hinv, ortho, offsets, partners):
+    """Live bubbles touching k at (pos, radii_before), found through the list, in ascending index order.
+
+    The list is non-redundant, owned by the larger bubble: k's own row holds
+    its smaller partners; the larger ones hold k in theirs, found by one scan
+    of the partner array (owner row by bisection of ``offsets``).
+    """
+    found = np.empty(32, dtype=np.int64)
+    m = 0
+    n_pairs = offsets[offsets.shape[0] - 1]
+    for p in range(n_pairs):
+        j = partners[p]
+        if j == k:
+            i = np.searchsorted(offsets, p, side="right") - 1
+        elif offsets[k] <= p < offsets[k + 1]:
+            i = j
+        else:
+            continue
+        if vol[i] > 0.0 and _touching(k, i, pos, radii_before, H, Hinv, ortho):
+            if m == found.shape[0]:
+                grown = np.empty(2 * m, dtype=np.int64)
+                grown[:m] = found[:m]
+                found = grown
+            found[m] = i
+            m += 1
+    return np.sort(found[:m])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _radius(v, dim):
+    return np.cbrt(v * (3.0 / (4.0 * math.pi))) if dim == 3 else math.sqrt(v / math.pi)
+
+
+@njit(cache=True, nogil=True)
+def remove_vanished_listed(
+    vol, pos, radii_before, radii, inv_a, dim, H, Hinv, ortho, offsets, partners, ref_pos, ref_rad, r_buffer,
+    e_max, removed, rem_info, n_removed, t, step,
+):  # fmt: skip
+    """:func:`remove_vanished` with the contacts found through the Verlet list; records each removal.
+
+    Same rule and the same arithmetic as :func:`remove_vanished` (contacts at
+    ``pos`` with ``radii_before``, their volumes summed in ascending index
+    order). The list holds every such contact while
+    e_k + max_i e_i <= r_buffer, e_i = |r_i - r_i^ref| + (a_i^before - a_i^ref)
+    (the buffer criterion of :mod:`ase_foam.neighbors` at this state);
+    ``e_max`` is that maximum (NaN: computed here). Where it fails, or a
+    bubble touched none, the residual goes the slow way (every bubble
+    searched, or shared by all).
+
+    ``radii`` and ``inv_a`` (if of length N) of the bubbles whose volume
+    changed are updated. ``removed[m]`` gets the index and ``rem_info[m]``
+    (t, last radius, step) for m below the capacity. Returns (the new count,
+    which may exceed the capacity; the sum of the radius changes; whether
+    every bubble's volume changed, so the caller recomputes all radii).
+    """
+    n = vol.shape[0]
+    d_radii = 0.0
+    everyone = False
+    for k in range(n):
+        if vol[k] > 0.0 or radii_before[k] <= 0.0:
+            continue
+        if e_max != e_max:
+            e_max = largest_buffer_excursion(pos, radii_before, ref_pos, ref_rad)
+        residual = vol[k]
+        vol[k] = 0.0
+        if _buffer_excursion(k, pos, radii_before, ref_pos, ref_rad) + e_max <= r_buffer[0]:
+            touching = _listed_contacts(k, vol, pos, radii_before, H, Hinv, ortho, offsets, partners)
+            share = 0.0
+            for i in touching:
+                share += vol[i]
+            if share > 0.0:
+                for i in touching:
+                    vol[i] += residual * vol[i] / share
+                    a = _radius(vol[i], dim) if vol[i] > 0.0 else 0.0
+                    d_radii += a - radii[i]
+                    radii[i] = a
+                    if inv_a.shape[0] == n:
+                        inv_a[i] = 1.0 / a if a > 0.0 else 0.0
+            else:
+                _share_with_all(vol, residual)  # a rattler
+                everyone = True
+        else:
+            _share_with_contacts(k, vol, pos, radii_before, H, Hinv, ortho, residual)
+            everyone = True
+        if n_removed < removed.shape[0]:
+            removed[n_removed] = k
+            rem_info[n_removed, 0] = t
+            rem_info[n_removed, 1] = radii_before[k]
+            rem_info[n_removed, 2] = step
+        n_removed += 1
+    return n_removed, d_radii, everyone

@@ -497,7 +497,8 @@ class ShearDrive:
 
     def advance(
         self, method, A, bw, be, pos, vol, radii, H, Hinv, ortho, dim, prm, skin, cell_size, ref_pos, ref_rad,
-        r_buffer, offsets, partners, fs, cnt, kp, kv, ypos, yvol, rad_before, dprev, removed, status, max_steps,
+        r_buffer, offsets, partners, fs, cnt, kp, kv, ypos, yvol, rad_before, dprev, removed, rem_info, status,
+        max_steps,
     ):  # fmt: skip
         """Drop-in for :func:`ase_foam.integrators.advance` (same arguments and returns); H, Hinv, ortho,
         the error weights ``be`` and ``dprev`` are not used: the cell is this drive's, of each stage's time."""
@@ -512,6 +513,11 @@ class ShearDrive:
             status, max_steps,
         )  # fmt: skip
         self.dyn.box = self.box
+        # this loop stops at every removal step: the records are of that step's end
+        n_rec = min(out[4], len(removed))
+        rem_info[:n_rec, 0] = fs[_F_T]
+        rem_info[:n_rec, 1] = rad_before[removed[:n_rec]]
+        rem_info[:n_rec, 2] = out[0]
         # a rebuild inside the loop leaves n_builds unchanged: only Python rebuilds reset the test
         self._seen_builds = nl.n_builds
         return out

@@ -1,0 +1,119 @@
+"""Bubble removal inside the integrators' loops: contacts through the list, dead bubbles left in place."""
+
+import numpy as np
+import pytest
+
+from ase_foam import BubbleCalculator, random_foam
+from ase_foam import dynamics as dynamics_module
+from ase_foam.dynamics import RipeningDynamics
+from ase_foam.geometry import box_of, sphere_volume
+from ase_foam.neighbors import VerletList
+from ase_foam.protocols import relaxed_foam
+from ase_foam.ripening import radii_from_volumes, remove_vanished, remove_vanished_listed
+
+
+@pytest.fixture(scope="module")
+def foam2d():
+    atoms, _ = relaxed_foam(120, dim=2, seed=22)
+    return atoms
+
+
+def _vanishing_state(dim, seed, moved=0.0):
+    """A dense foam, its list, and a few bubbles (a rattler among them) driven to a small negative volume."""
+    atoms = random_foam(400 if dim == 3 else 200, phi=0.8, dim=dim, seed=seed)
+    box = box_of(atoms)
+    pos = np.ascontiguousarray(atoms.positions)
+    radii = atoms.arrays["radii"].copy()
+    nl = VerletList(skin=0.2)
+    nl.build(pos, radii, box)
+    rng = np.random.default_rng(seed)
+    pos = pos + rng.normal(scale=moved, size=pos.shape) * (np.arange(3) < dim)
+    vol = sphere_volume(radii, dim)
+    gone = rng.choice(len(radii), 5, replace=False)
+    vol[gone] = -1e-3 * vol[gone]
+    return box, pos, radii, vol, nl, gone
+
+
+def _remove_both(box, pos, radii, vol, nl, dim=3):
+    brute, listed = vol.copy(), vol.copy()
+    rec_b = np.zeros(16, dtype=np.int64)
+    rec_l = np.zeros(16, dtype=np.int64)
+    info = np.zeros((16, 3))
+    nb = remove_vanished(brute, pos, radii, box.H, box.Hinv, box.ortho, rec_b, 0)
+    a, inv = radii.copy(), 1.0 / radii
+    args = (nl.offsets, nl.partners, nl.ref_positions, nl.ref_radii, nl._r_buffer, np.nan)
+    nlst, d_radii, everyone = remove_vanished_listed(
+        listed, pos, radii, a, inv, dim, box.H, box.Hinv, box.ortho, *args, rec_l, info, 0, 2.5, 7
+    )
+    if not everyone:  # the radii of the volumes that changed, and their sum, follow
+        hit = (listed > 0) & (listed != vol)
+        full = np.empty_like(radii)
+        radii_from_volumes(listed, full, dim)  # what a recompute of every radius gives
+        a_ref = full[hit]
+        assert hit.any() and np.array_equal(a[hit], a_ref) and np.array_equal(inv[hit], 1.0 / a_ref)
+        assert np.array_equal(a[~hit & (listed > 0)], radii[~hit & (listed > 0)])
+        assert d_radii == pytest.approx((a[hit] - radii[hit]).sum(), rel=1e-12)
+    return brute, listed, rec_b[:nb], rec_l[:nlst], info[:nlst]
+
+
+@pytest.mark.parametrize("dim", [3, 2])
+@pytest.mark.parametrize("moved", [0.0, 0.02, 0.5])  # inside the buffer, at its edge, far past it (fallback)
+def test_listed_removal_equals_the_search_of_every_bubble(dim, moved):
+    box, pos, radii, vol, nl, gone = _vanishing_state(dim, seed=3, moved=moved)
+    brute, listed, rec_b, rec_l, info = _remove_both(box, pos, radii, vol, nl, dim)
+    assert np.array_equal(brute, listed)  # same contacts, same summation order
+    assert np.array_equal(rec_b, rec_l) and sorted(rec_l) == sorted(gone)
+    assert np.all(info[:, 0] == 2.5) and np.all(info[:, 2] == 7)
+    assert np.array_equal(info[:, 1], radii[rec_l])
+    assert np.all(listed[gone] == 0.0)
+    live = vol > 0
+    assert listed[live].sum() == pytest.approx(vol.sum(), rel=1e-14)  # the residuals are taken, not lost
+
+
+def test_the_listed_search_uses_the_list():
+    """Guard that the fast path runs: with every pair taken out of the list, the contacts are not found."""
+    box, pos, radii, vol, nl, gone = _vanishing_state(3, seed=4)
+    _, listed, *_ = _remove_both(box, pos, radii, vol, nl)
+    nl.offsets[:] = 0  # every row empty
+    brute, empty, *_ = _remove_both(box, pos, radii, vol, nl)
+    assert np.array_equal(listed, brute) and not np.array_equal(empty, brute)
+
+
+def _run(atoms, integrator, t_end, observe, **kw):
+    a = atoms.copy()
+    a.calc = BubbleCalculator()
+    dyn = RipeningDynamics(a, xi=0.05, alpha=0.5, integrator=integrator, stability="ignore", **kw)
+    if observe:
+        dyn.attach(lambda: None, interval=1)  # back to Python (and a compaction) after every step
+    dyn.run_until(t_end)
+    return a, dyn
+
+
+@pytest.mark.parametrize("integrator", ["euler", "bs23", "ros2"])
+def test_a_run_is_the_same_whether_or_not_python_sees_every_step(foam2d, integrator):
+    a, dyn = _run(foam2d, integrator, 3.0, observe=False)
+    b, obs = _run(foam2d, integrator, 3.0, observe=True)
+    assert len(dyn.removals) >= 3
+    assert dyn.removals == obs.removals
+    assert np.array_equal(a.get_tags(), b.get_tags())
+    assert np.array_equal(a.positions, b.positions)
+    assert np.array_equal(a.arrays["radii"], b.arrays["radii"])
+    assert np.all(a.arrays["radii"] > 0) and len(a) == len(foam2d) - len(dyn.removals)
+    v0 = sphere_volume(foam2d.arrays["radii"], 2).sum()
+    assert dyn.vol.sum() == pytest.approx(v0, rel=1e-13)
+
+
+def test_a_full_removal_record_is_drained_without_loss(foam2d, monkeypatch):
+    a, dyn = _run(foam2d, "euler", 3.0, observe=False)
+    monkeypatch.setattr(dynamics_module, "REMOVAL_RECORDS", 2)  # back to Python after every removal
+    b, small = _run(foam2d, "euler", 3.0, observe=False)
+    assert len(small.removed) == 2 and len(dyn.removals) >= 3
+    assert small.removals == dyn.removals
+    assert np.array_equal(a.positions, b.positions)
+
+
+def test_too_few_bubbles_stops_in_the_loop(foam2d):
+    n = len(foam2d)
+    a, dyn = _run(foam2d, "euler", 3.0, observe=False, min_bubbles=n - 2)
+    assert dyn.stop_reason == "too_few" and dyn.terminated
+    assert len(a) < n - 2 and len(dyn.removals) >= 3
