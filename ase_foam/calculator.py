@@ -27,6 +27,7 @@ from .geometry import (
     make_box,
 )
 from .neighbors import VerletList, same_array
+from .threads import check_threads, using_threads
 
 
 class CoincidentBubblesError(FoamInputError):
@@ -128,14 +129,24 @@ class BubbleCalculator(Calculator):
     cell_size : float or None
         Cell side l_c of the cell list (length units); None uses 3 mean radii
         (see :class:`ase_foam.neighbors.VerletList`). Affects speed only.
+    threads : int or None
+        Threads of the force loops (default None: what numba is given). Affects
+        speed only: results are bit-identical for any count (:mod:`ase_foam.threads`).
     """
 
     implemented_properties = ["energy", "free_energy", "energies", "forces", "stress", "stresses"]
-    default_parameters = {"epsilon": 1.0, "skin": 0.3, "cell_size": None}
+    default_parameters = {"epsilon": 1.0, "skin": 0.3, "cell_size": None, "threads": None}
     nolabel = True
 
-    def __init__(self, epsilon: float = 1.0, skin: float = 0.3, cell_size: float | None = None, **kwargs):
-        Calculator.__init__(self, epsilon=epsilon, skin=skin, cell_size=cell_size, **kwargs)
+    def __init__(
+        self,
+        epsilon: float = 1.0,
+        skin: float = 0.3,
+        cell_size: float | None = None,
+        threads: int | None = None,
+        **kwargs,
+    ):
+        Calculator.__init__(self, epsilon=epsilon, skin=skin, cell_size=cell_size, threads=threads, **kwargs)
         self._check_parameters()
         self.nl = VerletList(self.parameters["skin"], self.parameters["cell_size"])
         self.n_kernel_calls = 0
@@ -144,6 +155,7 @@ class BubbleCalculator(Calculator):
         eps = self.parameters["epsilon"]
         if not (np.isfinite(eps) and eps > 0):
             raise ValueError(f"epsilon={eps!r}: the interaction energy scale must be finite and > 0")
+        check_threads(self.parameters.get("threads"))
 
     def set(self, **kwargs):
         changed = Calculator.set(self, **kwargs)
@@ -305,6 +317,10 @@ class BubbleCalculator(Calculator):
         return result
 
     def calculate(self, atoms=None, properties=("energy",), system_changes=all_changes):
+        with using_threads(self.parameters.get("threads")):
+            self._calculate(atoms, properties, system_changes)
+
+    def _calculate(self, atoms, properties, system_changes) -> None:
         if atoms is not None and not (getattr(self, "_snapped", False) and self.atoms is not None):
             self.atoms = self._snapshot(atoms)
         st = self._state_for(system_changes)

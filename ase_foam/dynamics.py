@@ -64,6 +64,7 @@ from .neighbors import VerletList
 from .protocols import random_positions
 from .ripening import radii_from_volumes, volumes_from_radii
 from .stability import REAL_STABILITY_EXTENT, lambda_max
+from .threads import using_threads
 
 _log = logging.getLogger("ase_foam")
 
@@ -539,39 +540,40 @@ class RipeningDynamics(StopReason, MolecularDynamics):
         while total < max_steps:
             self.fs[I.F_TSTOP] = t_stop
             A, bw, be = self.tab
-            steps, stop, self.nl.offsets, self.nl.partners, n_removed = self._integrate(
-                I.METHODS[self.integrator],
-                A,
-                bw,
-                be,
-                self.pos,
-                self.vol,
-                self.radii,
-                self.box.H,
-                self.box.Hinv,
-                self.box.ortho,
-                self.dim,
-                self.prm,
-                self.nl.skin,
-                self.nl.cell_size_arg,
-                self.nl.ref_positions,
-                self.nl.ref_radii,
-                self.nl._r_buffer,
-                self.nl.offsets,
-                self.nl.partners,
-                self.fs,
-                self.cnt,
-                self.kp,
-                self.kv,
-                self.ypos,
-                self.yvol,
-                self.rad_before,
-                self.dprev,
-                self.removed,
-                self.rem_info,
-                self.status,
-                max_steps - total,
-            )
+            with using_threads(self.calc.parameters.get("threads")):
+                steps, stop, self.nl.offsets, self.nl.partners, n_removed = self._integrate(
+                    I.METHODS[self.integrator],
+                    A,
+                    bw,
+                    be,
+                    self.pos,
+                    self.vol,
+                    self.radii,
+                    self.box.H,
+                    self.box.Hinv,
+                    self.box.ortho,
+                    self.dim,
+                    self.prm,
+                    self.nl.skin,
+                    self.nl.cell_size_arg,
+                    self.nl.ref_positions,
+                    self.nl.ref_radii,
+                    self.nl._r_buffer,
+                    self.nl.offsets,
+                    self.nl.partners,
+                    self.fs,
+                    self.cnt,
+                    self.kp,
+                    self.kv,
+                    self.ypos,
+                    self.yvol,
+                    self.rad_before,
+                    self.dprev,
+                    self.removed,
+                    self.rem_info,
+                    self.status,
+                    max_steps - total,
+                )
             self.nl.n_pairs = int(self.nl.offsets[-1])
             steps_before = self.nsteps
             total += steps

@@ -8,8 +8,9 @@ For a pair with centre distance ``r < s = a_i + a_j``::
 
 Every loop runs over the non-redundant list of :mod:`ase_foam.neighbors`; the
 list may hold pairs that are not in contact (the Verlet buffer), which each
-loop skips. All loops are serial: results are bit-reproducible and the order of
-summation never depends on a thread count.
+loop skips. Results are bit-reproducible: the force loops split the rows into
+blocks by N alone (:func:`n_blocks`), so the order of summation never depends
+on the thread count; the other loops are serial.
 
 Coincident centres (``r = 0`` inside contact) have no force direction. The
 loops skip such a pair and record it in ``status = [i, j]`` so the Python
@@ -23,7 +24,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .neighbors import min_image
 
@@ -84,22 +85,40 @@ def _box_image(dx, dy, dz, box):
     return dx - lx * np.rint(dx * ix), dy - ly * np.rint(dy * iy), dz - lz * np.rint(dz * iz)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status):
-    """Total energy; ``forces`` (N, 3) is overwritten with the total force on each bubble.
+# Threads take fixed blocks of rows: the block count depends on N only, never on the
+# thread count, so results are bit-identical for any number of threads. A block
+# writes its own rows' forces directly; a force on a bubble of another block is
+# spilled and added after all blocks, in block order. On spatially ordered input
+# (what the builders and the dynamics hand over) 4 blocks at N = 1e5 spill 7% of
+# the pairs: one thread pays 8% for the blocks, two run 1.85x faster than the
+# serial loop (12 blocks: 14%, +15% and 1.7x; docs/benchmarks.md).
+BLOCK_ROWS = 16384
+MAX_BLOCKS = 64
 
-    The list is walked in chunks of :data:`CHUNK` entries, each in three
-    passes: gather the owners and raw separations, then the arithmetic with
-    no branch or indirection (minimum image, square root, division: LLVM
-    vectorises it, and these bound a scalar loop), then scatter the forces.
-    Whether a listed pair touches is close to a coin toss, so the middle pass
-    evaluates every listed pair and a non-contact contributes exactly +0.0.
-    Forces and energy are bit-identical to the row-by-row loop with a branch
-    on contact (tested), so trajectories do not change with the batching.
+
+@njit(cache=True, nogil=True)
+def n_blocks(n):
+    """Row blocks for N bubbles: the largest power of two <= N / BLOCK_ROWS (1: the serial loop), at most MAX_BLOCKS."""
+    b = 1
+    while 2 * b <= n // BLOCK_ROWS and 2 * b <= MAX_BLOCKS:
+        b *= 2
+    return b
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _block_bounds(n, nblocks):
+    bounds = np.empty(nblocks + 1, dtype=np.int64)
+    for b in range(nblocks + 1):
+        bounds[b] = (n * b) // nblocks
+    return bounds
+
+
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _energy_forces_rows(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, r0, r1, sj, sf):
+    """:func:`energy_forces` over rows r0 .. r1-1: forces on bubbles outside them go to (sj, sf).
+
+    Returns (energy, coincident pairs, end of the spill, which starts at offsets[r0]).
     """
-    n = pos.shape[0]
-    forces[:, :] = 0.0
-    n_pairs = offsets[n]
     box = (H[0, 0], H[1, 1], H[2, 2], Hinv[0, 0], Hinv[1, 1], Hinv[2, 2])
     bi = np.empty(CHUNK, dtype=np.int64)
     bx = np.empty(CHUNK)
@@ -107,17 +126,24 @@ def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, st
     bz = np.empty(CHUNK)
     bs = np.empty(CHUNK)
     bg = np.empty(CHUNK)
+    for i in range(r0, r1):
+        forces[i, 0] = 0.0
+        forces[i, 1] = 0.0
+        forces[i, 2] = 0.0
     energy = 0.0
     coincident = 0
-    i = 0
+    p_lo = offsets[r0]
+    p_hi = offsets[r1]
+    spill = p_lo
+    i = r0
     # the owner's force is summed in registers and added once per row, in the order of a
     # row-by-row loop: forces are bit-identical to it (and so are trajectories)
-    owner = 0
+    owner = r0
     fxi = 0.0
     fyi = 0.0
     fzi = 0.0
-    for p0 in range(0, n_pairs, CHUNK):
-        m = min(CHUNK, n_pairs - p0)
+    for p0 in range(p_lo, p_hi, CHUNK):
+        m = min(CHUNK, p_hi - p0)
         i = _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho)
         for q in range(m):
             dx = bx[q]
@@ -156,16 +182,76 @@ def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, st
             fxi += fx
             fyi += fy
             fzi += fz
-            forces[j, 0] -= fx
-            forces[j, 1] -= fy
-            forces[j, 2] -= fz
-    if n > 0:
+            if r0 <= j < r1:
+                forces[j, 0] -= fx
+                forces[j, 1] -= fy
+                forces[j, 2] -= fz
+            else:
+                sj[spill] = j
+                sf[spill, 0] = fx
+                sf[spill, 1] = fy
+                sf[spill, 2] = fz
+                spill += 1
+    if r1 > r0:
         forces[owner, 0] += fxi
         forces[owner, 1] += fyi
         forces[owner, 2] += fzi
-    if coincident:  # rare: find the pair for the caller's error message
+    return energy, coincident, spill
+
+
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def energy_forces_blocks(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status, nblocks):
+    """:func:`energy_forces` with the rows in ``nblocks`` blocks, one thread each (any thread count)."""
+    n = pos.shape[0]
+    bounds = _block_bounds(n, nblocks)
+    m_spill = offsets[n] if nblocks > 1 else 0
+    sj = np.empty(m_spill, dtype=np.int64)
+    sf = np.empty((m_spill, 3))
+    energies = np.zeros(nblocks)
+    coincident = np.zeros(nblocks, dtype=np.int64)
+    spilled = np.zeros(nblocks, dtype=np.int64)
+    for b in prange(nblocks):
+        e, c, end = _energy_forces_rows(
+            pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, bounds[b], bounds[b + 1], sj, sf
+        )
+        energies[b] = e
+        coincident[b] = c
+        spilled[b] = end
+    energy = 0.0
+    n_coincident = 0
+    for b in range(nblocks):
+        energy += energies[b]
+        n_coincident += coincident[b]
+        for p in range(offsets[bounds[b]], spilled[b]):
+            j = sj[p]
+            forces[j, 0] -= sf[p, 0]
+            forces[j, 1] -= sf[p, 1]
+            forces[j, 2] -= sf[p, 2]
+    if n_coincident:  # rare: find the pair for the caller's error message
         _find_coincident(pos, radii, H, Hinv, ortho, offsets, partners, status)
     return energy
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status):
+    """Total energy; ``forces`` (N, 3) is overwritten with the total force on each bubble.
+
+    The list is walked in chunks of :data:`CHUNK` entries, each in three
+    passes: gather the owners and raw separations, then the arithmetic with
+    no branch or indirection (minimum image, square root, division: LLVM
+    vectorises it, and these bound a scalar loop), then scatter the forces.
+    Whether a listed pair touches is close to a coin toss, so the middle pass
+    evaluates every listed pair and a non-contact contributes exactly +0.0.
+    Forces and energy are bit-identical to the row-by-row loop with a branch
+    on contact (tested), so trajectories do not change with the batching.
+
+    From N = 2 * BLOCK_ROWS on, rows go in :func:`n_blocks` blocks over the
+    threads numba is given (:func:`energy_forces_blocks`); the sums then
+    differ from the serial loop's at round-off, the same for any thread count.
+    """
+    return energy_forces_blocks(
+        pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status, n_blocks(pos.shape[0])
+    )
 
 
 @njit(cache=True, nogil=True)
@@ -305,27 +391,11 @@ def inverse_radii(radii, out):
         out[i] = 1.0 / radii[i] if radii[i] > 0.0 else 0.0
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def forces_flux(
-    pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, status, force_scale=1.0
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _forces_flux_rows(
+    pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, force_scale, r0, r1, sj, sf
 ):
-    """Energy, forces and the nearest-neighbour ripening flux in one pass.
-
-    ``flux[i]`` receives sum_j (1/a_i - 1/a_j) A_ij over contacts, the bracketed
-    pair term of the paper's eq. (mass-flux); the caller multiplies by -alpha
-    and adds the mean-field term. Antisymmetric by construction, so it sums to
-    zero to round-off. ``forces`` receive ``force_scale`` F (1/xi gives the
-    velocities of the overdamped dynamics without another pass). A bubble that
-    vanished within a multi-stage step (a = 0) takes no part.
-
-    Chunked like :func:`energy_forces` (gather, branch-free arithmetic with
-    :func:`overlap_area`, scatter), and bit-identical to the row-by-row loop
-    with branches.
-    """
-    n = pos.shape[0]
-    forces[:, :] = 0.0
-    flux[:] = 0.0
-    n_pairs = offsets[n]
+    """:func:`forces_flux` over rows r0 .. r1-1: force and flux of bubbles outside them go to (sj, sf[:, :4])."""
     box = (H[0, 0], H[1, 1], H[2, 2], Hinv[0, 0], Hinv[1, 1], Hinv[2, 2])
     bi = np.empty(CHUNK, dtype=np.int64)
     bx = np.empty(CHUNK)
@@ -336,16 +406,24 @@ def forces_flux(
     bj = np.empty(CHUNK)  # a_j
     bq = np.empty(CHUNK)  # 1/a_i - 1/a_j, then the pair flux
     bg = np.empty(CHUNK)
+    for i in range(r0, r1):
+        forces[i, 0] = 0.0
+        forces[i, 1] = 0.0
+        forces[i, 2] = 0.0
+        flux[i] = 0.0
     energy = 0.0
     coincident = 0
-    i = 0
-    owner = 0
+    p_lo = offsets[r0]
+    p_hi = offsets[r1]
+    spill = p_lo
+    i = r0
+    owner = r0
     fxi = 0.0
     fyi = 0.0
     fzi = 0.0
     qi = 0.0
-    for p0 in range(0, n_pairs, CHUNK):
-        m = min(CHUNK, n_pairs - p0)
+    for p0 in range(p_lo, p_hi, CHUNK):
+        m = min(CHUNK, p_hi - p0)
         i = _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho)
         for q in range(m):
             a = bi[q]
@@ -392,7 +470,6 @@ def forces_flux(
             j = partners[p0 + q]
             energy += 0.5 * eps * bs[q]
             qi += bq[q]
-            flux[j] -= bq[q]
             g = bg[q]
             fx = g * bx[q]
             fy = g * by[q]
@@ -400,17 +477,86 @@ def forces_flux(
             fxi += fx
             fyi += fy
             fzi += fz
-            forces[j, 0] -= fx
-            forces[j, 1] -= fy
-            forces[j, 2] -= fz
-    if n > 0:
+            if r0 <= j < r1:
+                flux[j] -= bq[q]
+                forces[j, 0] -= fx
+                forces[j, 1] -= fy
+                forces[j, 2] -= fz
+            else:
+                sj[spill] = j
+                sf[spill, 0] = fx
+                sf[spill, 1] = fy
+                sf[spill, 2] = fz
+                sf[spill, 3] = bq[q]
+                spill += 1
+    if r1 > r0:
         forces[owner, 0] += fxi
         forces[owner, 1] += fyi
         forces[owner, 2] += fzi
         flux[owner] += qi
-    if coincident:
+    return energy, coincident, spill
+
+
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def forces_flux_blocks(
+    pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, status, force_scale, nblocks
+):
+    """:func:`forces_flux` with the rows in ``nblocks`` blocks, one thread each (any thread count)."""
+    n = pos.shape[0]
+    bounds = _block_bounds(n, nblocks)
+    m_spill = offsets[n] if nblocks > 1 else 0
+    sj = np.empty(m_spill, dtype=np.int64)
+    sf = np.empty((m_spill, 4))
+    energies = np.zeros(nblocks)
+    coincident = np.zeros(nblocks, dtype=np.int64)
+    spilled = np.zeros(nblocks, dtype=np.int64)
+    for b in prange(nblocks):
+        e, c, end = _forces_flux_rows(
+            pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, force_scale,
+            bounds[b], bounds[b + 1], sj, sf,
+        )  # fmt: skip
+        energies[b] = e
+        coincident[b] = c
+        spilled[b] = end
+    energy = 0.0
+    n_coincident = 0
+    for b in range(nblocks):
+        energy += energies[b]
+        n_coincident += coincident[b]
+        for p in range(offsets[bounds[b]], spilled[b]):
+            j = sj[p]
+            forces[j, 0] -= sf[p, 0]
+            forces[j, 1] -= sf[p, 1]
+            forces[j, 2] -= sf[p, 2]
+            flux[j] -= sf[p, 3]
+    if n_coincident:
         _find_coincident(pos, radii, H, Hinv, ortho, offsets, partners, status)
     return energy
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def forces_flux(
+    pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, status, force_scale=1.0
+):
+    """Energy, forces and the nearest-neighbour ripening flux in one pass.
+
+    ``flux[i]`` receives sum_j (1/a_i - 1/a_j) A_ij over contacts, the bracketed
+    pair term of the paper's eq. (mass-flux); the caller multiplies by -alpha
+    and adds the mean-field term. Antisymmetric by construction, so it sums to
+    zero to round-off. ``forces`` receive ``force_scale`` F (1/xi gives the
+    velocities of the overdamped dynamics without another pass). A bubble that
+    vanished within a multi-stage step (a = 0) takes no part.
+
+    Chunked like :func:`energy_forces` (gather, branch-free arithmetic with
+    :func:`overlap_area`, scatter), and bit-identical to the row-by-row loop
+    with branches.
+
+    Blocked over threads like :func:`energy_forces` from N = 2 * BLOCK_ROWS on.
+    """
+    return forces_flux_blocks(
+        pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, status, force_scale,
+        n_blocks(pos.shape[0]),
+    )  # fmt: skip
 
 
 @njit(cache=True, nogil=True)

@@ -60,6 +60,7 @@ from . import kernels
 from .calculator import BubbleCalculator, raise_if_coincident
 from .geometry import check_minimum_image
 from .neighbors import max_image_contacts, refresh
+from .threads import using_threads
 
 # stop codes of the numba loop
 RUNNING, CONVERGED, UNJAMMED, STALLED, NONFINITE, COINCIDENT, MULTIPLE = 0, 1, 2, 3, 4, 5, 6
@@ -635,34 +636,35 @@ class FIRE(Optimizer):
         while True:
             chunk = 1 if yield_every_step else self._next_event()
             chunk = min(chunk, max(self.max_steps - self.nsteps, 0))
-            done, stop, energy, nl.offsets, nl.partners, builds = fire_steps(
-                pos,
-                vel,
-                forces,
-                radii,
-                box.H,
-                box.Hinv,
-                box.ortho,
-                box.dim,
-                eps,
-                nl.skin,
-                nl.cell_size_arg,
-                nl.ref_positions,
-                nl.ref_radii,
-                nl._r_buffer,
-                nl.offsets,
-                nl.partners,
-                fstate,
-                istate,
-                params,
-                self.variant == "fire2",
-                bool(self.params.get("initial_delay", False)),
-                chunk,
-                fmax,
-                self.energy_floor,
-                status,
-                half_height,
-            )
+            with using_threads(calc.parameters.get("threads")):
+                done, stop, energy, nl.offsets, nl.partners, builds = fire_steps(
+                    pos,
+                    vel,
+                    forces,
+                    radii,
+                    box.H,
+                    box.Hinv,
+                    box.ortho,
+                    box.dim,
+                    eps,
+                    nl.skin,
+                    nl.cell_size_arg,
+                    nl.ref_positions,
+                    nl.ref_radii,
+                    nl._r_buffer,
+                    nl.offsets,
+                    nl.partners,
+                    fstate,
+                    istate,
+                    params,
+                    self.variant == "fire2",
+                    bool(self.params.get("initial_delay", False)),
+                    chunk,
+                    fmax,
+                    self.energy_floor,
+                    status,
+                    half_height,
+                )
             nl.n_pairs = int(nl.offsets[-1])
             nl.n_builds += builds
             self.n_builds += builds

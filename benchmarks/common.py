@@ -53,9 +53,14 @@ def write_json(name: str, payload) -> Path:
     return path
 
 
-def single_thread() -> None:
-    """Pin numba, BLAS and XLA to one thread before they are imported."""
-    for var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+def single_thread(numba_pool: int = 1) -> None:
+    """Pin numba, BLAS and XLA to one thread before they are imported.
+
+    ``numba_pool`` > 1 sizes numba's pool for a thread-scaling run, which then
+    picks its threads with ``numba.set_num_threads`` (one for every other row).
+    """
+    os.environ.setdefault("NUMBA_NUM_THREADS", str(numba_pool))
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
 

@@ -46,6 +46,7 @@ from __future__ import annotations
 import argparse
 import ctypes
 import gc
+import os
 import sys
 import time
 from pathlib import Path
@@ -53,9 +54,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from common import DOCS_IMG, cost_chart, machine, single_thread, write_json  # noqa: E402
 
-single_thread()
+single_thread(numba_pool=2)  # one thread per code; two only for the thread-scaling rows (goal 5)
 
+import numba  # noqa: E402
 import numpy as np  # noqa: E402
+
+numba.set_num_threads(1)
 
 STATES = Path(__file__).parent / "_runs" / "peer_states"
 SKIN = 0.3  # Verlet buffer / <a>, ase_foam's default
@@ -282,7 +286,8 @@ def million(small: int = 10_000, large: int = 1_000_000) -> dict:
     import subprocess
 
     code = MILLION.format(here=str(Path(__file__).parent), small=small, large=large)
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    env = dict(os.environ, NUMBA_NUM_THREADS="1")  # one thread, as every other row
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
     got = json.loads(res.stdout.strip().splitlines()[-1])
     return {
         "n_small": small,
@@ -294,6 +299,66 @@ def million(small: int = 10_000, large: int = 1_000_000) -> dict:
     }
 
 
+# ------------------------------------------------------------------ threads
+def thread_scaling(n: int, rounds: int = 5, threads: int = 2) -> dict:
+    """Goal 5: the kernel, get_forces, FIRE and the ripening Euler step on 1 and ``threads`` threads.
+
+    Thread counts alternate within each round; the speed-up is the median of
+    the per-round ratios. Results are bit-identical across thread counts
+    (tests/test_threads.py), so only the time is compared.
+    """
+    from ase_foam import BubbleCalculator
+    from ase_foam.kernels import n_blocks
+    from ase_foam.optimize import FIRE
+
+    atoms = relaxed_state(n)
+    ours = AseFoam(atoms)
+    reps = max(3, int(2e6 // n))
+    fire_atoms = atoms.copy()
+    fire_atoms.rattle(1e-3 * float(atoms.arrays["radii"].mean()), seed=2)  # something to relax
+    fire_steps = max(20, int(1e6 // n))
+
+    def fire(k):
+        a = fire_atoms.copy()
+        a.calc = BubbleCalculator(skin=SKIN)
+        a.get_forces()
+        t0 = time.perf_counter()
+        FIRE(a).run(fmax=1e-14, steps=fire_steps)
+        return (time.perf_counter() - t0) / fire_steps
+
+    def euler(k):
+        return euler_step_ns(atoms, ripening=True, steps=max(20, int(2e6 // n))) * 1e-9 * n
+
+    tasks = {
+        "ase_foam kernel": lambda k: _timed(lambda r: [ours.call() for _ in range(r)], reps),
+        "ase_foam get_forces": lambda k: _timed(lambda r: [ours.through_ase() for _ in range(r)], reps),
+        "ase_foam FIRE step": fire,
+        "ase_foam Euler step, ripening on": euler,
+    }
+    times = {label: {1: [], threads: []} for label in tasks}
+    for _ in range(rounds):
+        for label, task in tasks.items():
+            for t in (1, threads):
+                numba.set_num_threads(t)
+                gc.collect()
+                times[label][t].append(task(0))
+    numba.set_num_threads(1)
+    rows = []
+    for label, ts in times.items():
+        ratio = [a / b for a, b in zip(ts[1], ts[threads], strict=True)]
+        rows.append(
+            {
+                "code": label,
+                "ns_one_thread": float(np.median(ts[1])) * 1e9 / n,
+                "ns_threads": float(np.median(ts[threads])) * 1e9 / n,
+                "speedup": float(np.median(ratio)),
+            }
+        )
+        print(f"  {label:34s} {rows[-1]['ns_one_thread']:7.1f} -> {rows[-1]['ns_threads']:7.1f} ns/bubble "
+              f"on {threads} threads: {rows[-1]['speedup']:.2f}x", flush=True)  # fmt: skip
+    return {"n": n, "threads": threads, "blocks": int(n_blocks(n)), "rows": rows}
+
+
 # ------------------------------------------------------------------ timing
 def _timed(fn, reps: int) -> float:
     t0 = time.perf_counter()
@@ -302,6 +367,7 @@ def _timed(fn, reps: int) -> float:
 
 
 def bench(n: int, rounds: int, with_jax: bool, with_lepton: bool) -> list[dict]:
+    numba.set_num_threads(1)  # one thread per code
     atoms = relaxed_state(n)
     ours = AseFoam(atoms)
     f_ref = ours.forces.copy()
@@ -421,7 +487,21 @@ def main() -> None:
     parser.add_argument("--lepton-max", type=int, default=100_000, help="largest N for lepton/sphere")
     parser.add_argument("--million", action="store_true", help="also goal 6: Euler steps at N = 1e6 vs 1e4")
     parser.add_argument("--euler-only", action="store_true", help="re-time only the Euler rows of peers.json")
+    parser.add_argument(
+        "--threads-only", action="store_true", help="only goal 5 (1 vs 2 threads at the largest size) into peers.json"
+    )
     args = parser.parse_args()
+    if args.threads_only:
+        import json
+
+        from common import RESULTS
+
+        payload = json.loads((RESULTS / "peers.json").read_text())
+        payload["threads"] = thread_scaling(max(args.sizes), rounds=args.rounds)
+        payload["threads_command"] = " ".join(sys.argv)
+        payload["threads_commit"] = machine().get("commit")
+        write_json("peers.json", payload)
+        return
     if args.euler_only:
         import json
 

@@ -474,6 +474,27 @@ def auto_section() -> None:
     path.write_text(text[:i] + "\n" + "\n".join(lines) + "\n" + text[j:])
 
 
+def threads_row(d) -> str:
+    """Goal 5's row: each path's speed-up on 2 threads at the largest N, from peers.py --threads-only."""
+    th = d.get("threads")
+    if not th:
+        return "| 5. 2 threads at least 1.7x at N >= 1e5 | not measured (`--threads-only`) | |"
+    parts = [
+        f"{r['code'].removeprefix('ase_foam ')} {r['speedup']:.2f}x ({r['ns_one_thread']:.0f} -> "
+        f"{r['ns_threads']:.0f} ns)"
+        for r in th["rows"]
+    ]
+    ok = all(r["speedup"] >= 1.7 for r in th["rows"])
+    return (
+        f"| 5. 2 threads at least 1.7x at N >= 1e5 | N = {th['n']:,} ({th['blocks']} blocks), bit-identical "
+        f"results on any thread count: {'; '.join(parts)} (`python {th_cmd(d)}`) | {yes(ok)} |"
+    )
+
+
+def th_cmd(d) -> str:
+    return d.get("threads_command", "benchmarks/peers.py --threads-only").strip()
+
+
 def peers_section(lines):
     d = load("peers.json")
     if not d:
@@ -584,8 +605,7 @@ def peers_section(lines):
         f"{yes(all(v is not None and v <= 1.2 for v in tax.values()))} |",
         f"| 4. any input order within 1.1x of the best | shuffled input {span(order)} | "
         f"{yes(all(v is not None and v <= 1.1 for v in order.values()))} |",
-        "| 5. 2 threads at least 1.7x at N >= 1e5 | no threaded kernels yet (the loops now release the GIL) "
-        "| **not reached** |",
+        threads_row(d),
         "| 6. N = 1e6 ripening step within 1.5x of N = 1e4, memory under 2 GB | "
         + (
             f"{big['ns_per_bubble_step_large']:.0f} against {big['ns_per_bubble_step_small']:.0f} ns "

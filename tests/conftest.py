@@ -5,6 +5,9 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
+# the thread tests compare 1 and 2 threads: numba's pool must hold 2 (read at numba's import)
+if int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1)) < 2:
+    os.environ["NUMBA_NUM_THREADS"] = "2"
 
 from ase_foam import random_foam  # noqa: E402
 

@@ -1,0 +1,107 @@
+"""Threads: the force loops' blocks depend on N only, so every result is bit-identical for any thread count."""
+
+import numba
+import numpy as np
+import pytest
+
+from ase_foam import BubbleCalculator, kernels, random_foam
+from ase_foam.dynamics import RipeningDynamics
+from ase_foam.geometry import box_of
+from ase_foam.neighbors import VerletList
+from ase_foam.optimize import FIRE
+from ase_foam.threads import using_threads
+
+N_BLOCKED = 2 * kernels.BLOCK_ROWS + 500  # the smallest foams that run in two blocks
+
+
+@pytest.fixture(scope="module")
+def big_foam():
+    atoms = random_foam(N_BLOCKED, phi=0.8, dim=3, seed=9)
+    assert kernels.n_blocks(len(atoms)) == 2
+    return atoms
+
+
+@pytest.fixture(scope="module")
+def listed(big_foam):
+    box = box_of(big_foam)
+    pos = np.ascontiguousarray(big_foam.positions)
+    radii = big_foam.arrays["radii"]
+    nl = VerletList(skin=0.3)
+    nl.build(pos, radii, box)
+    return pos, radii, box, nl
+
+
+def _forces(listed, threads, nblocks=None):
+    pos, radii, box, nl = listed
+    n = len(radii)
+    f = np.zeros((n, 3))
+    status = np.full(2, -1, dtype=np.int64)
+    args = (pos, radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, f, status)
+    with using_threads(threads):
+        e = kernels.energy_forces(*args) if nblocks is None else kernels.energy_forces_blocks(*args, nblocks)
+    return e, f
+
+
+def _flux(listed, threads, nblocks=None):
+    pos, radii, box, nl = listed
+    n = len(radii)
+    f, q = np.zeros((n, 3)), np.zeros(n)
+    status = np.full(2, -1, dtype=np.int64)
+    args = (pos, radii, 1.0 / radii, box.H, box.Hinv, box.ortho, 3, nl.offsets, nl.partners, 1.0, f, q, status, 1.0)
+    with using_threads(threads):
+        e = kernels.forces_flux(*args) if nblocks is None else kernels.forces_flux_blocks(*args, nblocks)
+    return e, f, q
+
+
+def test_block_counts_depend_on_n_only():
+    assert kernels.n_blocks(1000) == 1 and kernels.n_blocks(2 * kernels.BLOCK_ROWS - 1) == 1
+    assert kernels.n_blocks(4 * kernels.BLOCK_ROWS) == 4
+    assert kernels.n_blocks(10**9) == kernels.MAX_BLOCKS
+
+
+def test_forces_are_bit_identical_on_one_and_two_threads(listed):
+    e1, f1 = _forces(listed, 1)
+    e2, f2 = _forces(listed, 2)
+    assert e1 == e2 and np.array_equal(f1, f2)
+    # and the blocks sum what the serial loop sums, to round-off
+    e0, f0 = _forces(listed, 1, nblocks=1)
+    assert e1 == pytest.approx(e0, rel=1e-13)
+    assert np.abs(f1 - f0).max() <= 1e-13 * np.abs(f0).max()
+    assert np.abs(f1.sum(axis=0)).max() <= 1e-12 * np.abs(f1).max()  # Newton's third law across blocks
+
+
+def test_fluxes_are_bit_identical_on_one_and_two_threads(listed):
+    e1, f1, q1 = _flux(listed, 1)
+    e2, f2, q2 = _flux(listed, 2)
+    assert e1 == e2 and np.array_equal(f1, f2) and np.array_equal(q1, q2)
+    _, f0, q0 = _flux(listed, 1, nblocks=1)
+    assert np.abs(q1 - q0).max() <= 1e-13 * np.abs(q0).max()
+    assert abs(q1.sum()) <= 1e-12 * np.abs(q1).sum()  # antisymmetric across blocks too
+    for nblocks in (3, 7):  # blocks of any size give the same physics
+        _, fb, qb = _flux(listed, 2, nblocks=nblocks)
+        assert np.abs(fb - f0).max() <= 1e-13 * np.abs(f0).max()
+
+
+def _copy(atoms, threads):
+    a = atoms.copy()
+    a.calc = BubbleCalculator(threads=threads)
+    return a
+
+
+def test_calculator_fire_and_dynamics_do_not_depend_on_threads(big_foam):
+    one, two = _copy(big_foam, 1), _copy(big_foam, 2)
+    assert np.array_equal(one.get_forces(), two.get_forces())
+    FIRE(one).run(fmax=1e-12, steps=60)
+    FIRE(two).run(fmax=1e-12, steps=60)
+    assert np.array_equal(one.positions, two.positions)
+    for a in (one, two):
+        RipeningDynamics(a, xi=0.01, dt=1e-3, alpha=0.5, stability="ignore").run(40)
+    assert np.array_equal(one.positions, two.positions)
+    assert np.array_equal(one.arrays["radii"], two.arrays["radii"])
+
+
+def test_threads_are_validated():
+    with pytest.raises(ValueError, match="threads=0"):
+        BubbleCalculator(threads=0)
+    with pytest.raises(ValueError, match="pool has"):
+        BubbleCalculator(threads=numba.config.NUMBA_NUM_THREADS + 1)
