@@ -15,6 +15,7 @@ from ase import Atoms
 from ase.calculators.calculator import Calculator, PropertyNotImplementedError, all_changes
 
 from . import kernels
+from .build import morton_order
 from .geometry import (
     RADII,
     Box,
@@ -26,7 +27,7 @@ from .geometry import (
     get_radii,
     make_box,
 )
-from .neighbors import VerletList, same_array
+from .neighbors import VerletList, put_rows, same_array, take_rows
 from .threads import check_threads, using_threads
 
 
@@ -45,6 +46,23 @@ class FoamState:
     @property
     def n(self) -> int:
         return len(self.radii)
+
+
+# Input order: a foam whose consecutive bubbles are far apart (a file from another code,
+# positions drawn by the user) scatters the pair loop's memory accesses. From this many
+# bubbles on (below it the state sits in cache) such input is computed in Z-order.
+SORT_MIN_BUBBLES = 8192
+SORT_SPREAD = 8.0  # median distance of consecutive bubbles, in mean radii, beyond which to sort
+
+
+def scattered_order(st: FoamState) -> bool:
+    """Whether the bubbles' order is spatially scattered: the median distance between consecutive ones > SORT_SPREAD <a>."""
+    if st.n < SORT_MIN_BUBBLES:
+        return False
+    d = np.diff(st.positions, axis=0) @ st.box.Hinv
+    d -= np.rint(d)
+    gap = np.linalg.norm(d @ st.box.H, axis=1)
+    return bool(np.median(gap) > SORT_SPREAD * float(st.radii.mean()))
 
 
 _BOX_CACHE: dict[tuple[bytes, int], Box] = {}
@@ -75,6 +93,15 @@ def foam_state(atoms: Atoms) -> FoamState:
     flat = dim == 3 and len(pos) > 1 and float(np.ptp(pos[:, 2])) == 0.0
     check_minimum_image(radii, box, flat_hint=flat, positions=pos)
     return FoamState(pos, radii, box)
+
+
+def _unsorted(order: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Per-bubble values computed in ``order`` (internal -> user index), in the user's order."""
+    if len(values) == 0:
+        return values
+    out = np.empty_like(values)
+    put_rows(values.reshape(len(values), -1), order, out.reshape(len(values), -1))
+    return out
 
 
 def raise_if_coincident(status: np.ndarray, positions: np.ndarray) -> None:
@@ -149,6 +176,9 @@ class BubbleCalculator(Calculator):
         Calculator.__init__(self, epsilon=epsilon, skin=skin, cell_size=cell_size, threads=threads, **kwargs)
         self._check_parameters()
         self.nl = VerletList(self.parameters["skin"], self.parameters["cell_size"])
+        self._zorder: np.ndarray | None = None  # internal -> user index while scattered input is sorted
+        self._nl_z = VerletList(self.parameters["skin"], self.parameters["cell_size"])  # its list, in Z-order
+        self._scattered = False
         self.n_kernel_calls = 0
 
     def _check_parameters(self) -> None:
@@ -162,6 +192,8 @@ class BubbleCalculator(Calculator):
         self._check_parameters()
         if "skin" in changed or "cell_size" in changed:
             self.nl = VerletList(self.parameters["skin"], self.parameters["cell_size"])
+            self._nl_z = VerletList(self.parameters["skin"], self.parameters["cell_size"])
+            self._zorder = None
         return changed
 
     def set_atoms(self, atoms: Atoms) -> None:
@@ -258,12 +290,14 @@ class BubbleCalculator(Calculator):
             or not same_array(cached[4], radii)
             or not same_array(cached[5], atoms.pbc)
         ):
-            st = self.state(atoms)
+            st = foam_state(atoms)
+            self._scattered = scattered_order(st)
             a = st.radii
             top = float(np.sum(np.partition(a, len(a) - 2)[-2:])) if len(a) > 1 else 0.0
             # the two-image check is needed only once a_1 + a_2 reaches half the smallest box height
             two_images = top >= st.box.min_height / 2
             self._validated = (len(atoms), st.box, two_images, atoms.cell.array.copy(), a.copy(), atoms.pbc.copy())
+            self._zorder = None  # new radii, cell or size: a fresh order and list
             return st
         box, two_images = cached[1], cached[2]
         pos = np.ascontiguousarray(atoms.positions, dtype=np.float64)
@@ -273,9 +307,7 @@ class BubbleCalculator(Calculator):
             pos[:, 2] = 0.0
         if two_images:
             check_minimum_image(radii, box, positions=pos)
-        st = FoamState(pos, np.ascontiguousarray(radii, dtype=np.float64), box)
-        self.nl.update(st.positions, st.radii, st.box)
-        return st
+        return FoamState(pos, np.ascontiguousarray(radii, dtype=np.float64), box)
 
     def reset(self):
         self._spare = self.atoms  # kept for reuse by _snapshot
@@ -324,6 +356,12 @@ class BubbleCalculator(Calculator):
         if atoms is not None and not (getattr(self, "_snapped", False) and self.atoms is not None):
             self.atoms = self._snapshot(atoms)
         st = self._state_for(system_changes)
+        order = None
+        if self._scattered:
+            st, order, nl = self._in_zorder(st)
+        else:
+            self.nl.update(st.positions, st.radii, st.box)
+            nl = self.nl
         n = st.n
         want_energies = "energies" in properties
         want_virial = "stress" in properties
@@ -333,7 +371,6 @@ class BubbleCalculator(Calculator):
         virial = np.zeros(6)
         bubble = np.zeros((n if want_bubble else 0, 6))
         status = np.full(2, -1, dtype=np.int64)
-        nl = self.nl
         eps = float(self.parameters["epsilon"])
         if want_energies or want_virial or want_bubble:
             energy = kernels.pair_properties(
@@ -368,7 +405,13 @@ class BubbleCalculator(Calculator):
                 status,
             )
         self.n_kernel_calls += 1
-        raise_if_coincident(status, st.positions)
+        if order is not None:  # back to the user's order
+            if status[0] >= 0:
+                status[:] = order[status]
+            forces = _unsorted(order, forces)
+            energies = _unsorted(order, energies)
+            bubble = _unsorted(order, bubble)
+        raise_if_coincident(status, self.atoms.positions)
         self.results["energy"] = energy
         self.results["free_energy"] = energy
         self.results["forces"] = forces
@@ -378,6 +421,22 @@ class BubbleCalculator(Calculator):
             self.results["stress"] = -virial / st.box.measure
         if want_bubble:
             self.results["stresses"] = -bubble / st.box.measure
+
+    def _in_zorder(self, st: FoamState) -> tuple[FoamState, np.ndarray, VerletList]:
+        """``st`` in the Z-order of the last list build, its list, and the order (refreshed at each rebuild)."""
+        order = self._zorder
+        if order is not None:
+            pos = np.empty_like(st.positions)
+            take_rows(st.positions, order, pos)
+            zst = FoamState(pos, self._radii_z, st.box)  # radii are unchanged since the order was made
+            if not self._nl_z.needs_rebuild(zst.positions, zst.radii, st.box):
+                return zst, order, self._nl_z
+        order = morton_order(st.positions @ st.box.Hinv, st.box.dim)
+        zst = FoamState(np.ascontiguousarray(st.positions[order]), np.ascontiguousarray(st.radii[order]), st.box)
+        self._nl_z.build(zst.positions, zst.radii, st.box)
+        self._zorder = order
+        self._radii_z = zst.radii
+        return zst, order, self._nl_z
 
     # ------------------------------------------------------- contacts, z
     def get_contacts(self, atoms: Atoms | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -54,7 +54,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from . import kernels
 from .neighbors import max_image_contacts, max_pair_excursion, rebuild, refresh
@@ -417,6 +417,158 @@ def _fused_eval(
     return offsets, partners
 
 
+# per-block partial results of the Euler bubble pass (columns of ``part``)
+(
+    R_DOT, R_DN2, R_DP2, R_K2, R_MAXD2, R_SUMA, R_LIVE, R_TOP1, R_TOP2, R_E1, R_E2, R_EB, R_VANISHED,
+) = range(13)  # fmt: skip
+N_PART = 13
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _euler_bubbles(
+    i0, i1, h, pos, vol, radii, inv_a, kp0, kv0, dprev, rad_before, ref_pos, ref_rad, ripen, alpha, b_mf, inv_mean,
+    dim, out,
+):  # fmt: skip
+    """The Euler step's pass over bubbles i0 .. i1-1: moves, volumes, radii and the partial diagnostics in ``out``.
+
+    Applies the rate law, moves the bubbles, updates volumes and radii, and
+    accumulates the divergence diagnostics (sums), the largest displacement,
+    <a>'s sum and count, the top two radii and the top two Verlet-buffer
+    excursions of the new state, so no other O(N) sweep is needed.
+    """
+    c3 = 3.0 / (4.0 * math.pi)
+    dot = 0.0
+    dn2 = 0.0
+    dp2 = 0.0
+    k2 = 0.0
+    max_d2 = 0.0
+    sum_a = 0.0
+    live = 0
+    top1 = 0.0
+    top2 = 0.0
+    e1 = -np.inf
+    e2 = -np.inf
+    eb_max = -np.inf
+    vanished = False
+    for i in range(i0, i1):
+        kx = kp0[i, 0]
+        ky = kp0[i, 1]
+        kz = kp0[i, 2]
+        dx = h * kx
+        dy = h * ky
+        dz = h * kz
+        dot += dx * dprev[i, 0] + dy * dprev[i, 1] + dz * dprev[i, 2]
+        d2 = dx * dx + dy * dy + dz * dz
+        dn2 += d2
+        dp2 += dprev[i, 0] ** 2 + dprev[i, 1] ** 2 + dprev[i, 2] ** 2
+        k2 += kx * kx + ky * ky + kz * kz
+        if d2 > max_d2:
+            max_d2 = d2
+        dprev[i, 0] = dx
+        dprev[i, 1] = dy
+        dprev[i, 2] = dz
+        pos[i, 0] += dx
+        pos[i, 1] += dy
+        pos[i, 2] += dz
+        a = radii[i]
+        rad_before[i] = a
+        if ripen and a > 0.0:
+            dv = -alpha * (kv0[i] + b_mf * (1.0 - a * inv_mean))
+            v = vol[i] + h * dv
+            vol[i] = v
+            if v > 0.0:
+                a = np.cbrt(v * c3) if dim == 3 else math.sqrt(v / math.pi)
+                inv_a[i] = 1.0 / a
+            else:
+                a = 0.0
+                inv_a[i] = 0.0
+                vanished = True
+            radii[i] = a
+        if a > 0.0:
+            sum_a += a
+            live += 1
+        if a > top1:
+            top2 = top1
+            top1 = a
+        elif a > top2:
+            top2 = a
+        ex = pos[i, 0] - ref_pos[i, 0]
+        ey = pos[i, 1] - ref_pos[i, 1]
+        ez = pos[i, 2] - ref_pos[i, 2]
+        e = math.sqrt(ex * ex + ey * ey + ez * ez) + (a - ref_rad[i])
+        eb = e + (rad_before[i] - a)  # the same with the radius before the step: the removal's contact test
+        if eb > eb_max:
+            eb_max = eb
+        if e > e1:
+            e2 = e1
+            e1 = e
+        elif e > e2:
+            e2 = e
+    out[R_DOT] = dot
+    out[R_DN2] = dn2
+    out[R_DP2] = dp2
+    out[R_K2] = k2
+    out[R_MAXD2] = max_d2
+    out[R_SUMA] = sum_a
+    out[R_LIVE] = live
+    out[R_TOP1] = top1
+    out[R_TOP2] = top2
+    out[R_E1] = e1
+    out[R_E2] = e2
+    out[R_EB] = eb_max
+    out[R_VANISHED] = 1.0 if vanished else 0.0
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _euler_bubbles_blocks(
+    nblocks, h, pos, vol, radii, inv_a, kp0, kv0, dprev, rad_before, ref_pos, ref_rad, ripen, alpha, b_mf, inv_mean,
+    dim, part,
+):  # fmt: skip
+    """:func:`_euler_bubbles` over the blocks of :func:`ase_foam.kernels.n_blocks`, one thread each."""
+    n = pos.shape[0]
+    for b in prange(nblocks):
+        _euler_bubbles(
+            (n * b) // nblocks, (n * (b + 1)) // nblocks, h, pos, vol, radii, inv_a, kp0, kv0, dprev, rad_before,
+            ref_pos, ref_rad, ripen, alpha, b_mf, inv_mean, dim, part[b],
+        )  # fmt: skip
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _top2(t1, t2, v):
+    if v > t1:
+        return v, t1
+    if v > t2:
+        return t1, v
+    return t1, t2
+
+
+@njit(cache=True, nogil=True)
+def _merge_blocks(part):
+    """The whole pass's diagnostics from the blocks', summed in block order (one block: its own values)."""
+    dot = dn2 = dp2 = k2 = sum_a = 0.0
+    max_d2 = 0.0
+    live = 0
+    top1 = top2 = 0.0
+    e1 = e2 = eb_max = -np.inf
+    vanished = False
+    for b in range(part.shape[0]):
+        dot += part[b, R_DOT]
+        dn2 += part[b, R_DN2]
+        dp2 += part[b, R_DP2]
+        k2 += part[b, R_K2]
+        sum_a += part[b, R_SUMA]
+        live += int(part[b, R_LIVE])
+        if part[b, R_MAXD2] > max_d2 or part[b, R_MAXD2] != part[b, R_MAXD2]:
+            max_d2 = part[b, R_MAXD2]
+        top1, top2 = _top2(top1, top2, part[b, R_TOP1])
+        top1, top2 = _top2(top1, top2, part[b, R_TOP2])
+        e1, e2 = _top2(e1, e2, part[b, R_E1])
+        e1, e2 = _top2(e1, e2, part[b, R_E2])
+        eb_max = max(eb_max, part[b, R_EB])
+        vanished = vanished or part[b, R_VANISHED] > 0.0
+    return dot, dn2, dp2, k2, max_d2, sum_a, live, top1, top2, e1, e2, eb_max, vanished
+
+
 @njit(cache=True, nogil=True)
 def _euler_loop(
     pos,
@@ -447,10 +599,12 @@ def _euler_loop(
 ):
     """Explicit Euler, fused: one pass over the list (forces and fluxes) and one over the bubbles per step.
 
-    The bubble pass applies the rate law, moves the bubbles, updates volumes
-    and radii, accumulates the divergence diagnostics and the Verlet-buffer
-    excursion of the new state, so no other O(N) sweep is needed. Same
-    arithmetic as the generic path; ``kv0`` holds the *pair* flux here.
+    The bubble pass (:func:`_euler_bubbles`) applies the rate law, moves the
+    bubbles, updates volumes and radii, accumulates the divergence diagnostics
+    and the Verlet-buffer excursion of the new state, so no other O(N) sweep
+    is needed; from N = 2 * BLOCK_ROWS on it runs in the force loops' blocks,
+    one thread each, its sums merged in block order (thread-count independent).
+    Same arithmetic as the generic path; ``kv0`` holds the *pair* flux here.
     """
     n = pos.shape[0]
     xi = prm[P_XI]
@@ -459,7 +613,6 @@ def _euler_loop(
     ripen = prm[P_RIPEN] > 0.0
     alpha = prm[P_ALPHA]
     b_mf = prm[P_BMF]
-    c3 = 3.0 / (4.0 * math.pi)
     max_disp = prm[P_MAXDISP]
     steps = 0
     stop = RUNNING
@@ -472,6 +625,8 @@ def _euler_loop(
     inv_a = np.empty(n)
     kernels.inverse_radii(radii, inv_a)
     excursion = max_pair_excursion(pos, radii, ref_pos, ref_rad)
+    nblocks = kernels.n_blocks(n)  # the force loops' blocks: results do not depend on the thread count
+    part = np.zeros((nblocks, N_PART))
     while True:
         if cnt[C_HAVEK1] == 0:
             offsets, partners = _fused_eval(
@@ -488,73 +643,17 @@ def _euler_loop(
             break
         mean_a = fs[F_MEANA]
         inv_mean = 1.0 / mean_a if mean_a > 0.0 else 0.0
-        dot = 0.0
-        dn2 = 0.0
-        dp2 = 0.0
-        k2 = 0.0
-        max_d2 = 0.0
-        sum_a = 0.0
-        live = 0
-        top1 = 0.0
-        top2 = 0.0
-        e1 = -np.inf
-        e2 = -np.inf
-        eb_max = -np.inf
-        vanished = False
-        for i in range(n):
-            kx = kp0[i, 0]
-            ky = kp0[i, 1]
-            kz = kp0[i, 2]
-            dx = h * kx
-            dy = h * ky
-            dz = h * kz
-            dot += dx * dprev[i, 0] + dy * dprev[i, 1] + dz * dprev[i, 2]
-            d2 = dx * dx + dy * dy + dz * dz
-            dn2 += d2
-            dp2 += dprev[i, 0] ** 2 + dprev[i, 1] ** 2 + dprev[i, 2] ** 2
-            k2 += kx * kx + ky * ky + kz * kz
-            if d2 > max_d2:
-                max_d2 = d2
-            dprev[i, 0] = dx
-            dprev[i, 1] = dy
-            dprev[i, 2] = dz
-            pos[i, 0] += dx
-            pos[i, 1] += dy
-            pos[i, 2] += dz
-            a = radii[i]
-            rad_before[i] = a
-            if ripen and a > 0.0:
-                dv = -alpha * (kv0[i] + b_mf * (1.0 - a * inv_mean))
-                v = vol[i] + h * dv
-                vol[i] = v
-                if v > 0.0:
-                    a = np.cbrt(v * c3) if dim == 3 else math.sqrt(v / math.pi)
-                    inv_a[i] = 1.0 / a
-                else:
-                    a = 0.0
-                    inv_a[i] = 0.0
-                    vanished = True
-                radii[i] = a
-            if a > 0.0:
-                sum_a += a
-                live += 1
-            if a > top1:
-                top2 = top1
-                top1 = a
-            elif a > top2:
-                top2 = a
-            ex = pos[i, 0] - ref_pos[i, 0]
-            ey = pos[i, 1] - ref_pos[i, 1]
-            ez = pos[i, 2] - ref_pos[i, 2]
-            e = math.sqrt(ex * ex + ey * ey + ez * ez) + (a - ref_rad[i])
-            eb = e + (rad_before[i] - a)  # the same with the radius before the step: the removal's contact test
-            if eb > eb_max:
-                eb_max = eb
-            if e > e1:
-                e2 = e1
-                e1 = e
-            elif e > e2:
-                e2 = e
+        if nblocks == 1:
+            _euler_bubbles(
+                0, n, h, pos, vol, radii, inv_a, kp0, kv0, dprev, rad_before, ref_pos, ref_rad, ripen, alpha, b_mf,
+                inv_mean, dim, part[0],
+            )  # fmt: skip
+        else:
+            _euler_bubbles_blocks(
+                nblocks, h, pos, vol, radii, inv_a, kp0, kv0, dprev, rad_before, ref_pos, ref_rad, ripen, alpha,
+                b_mf, inv_mean, dim, part,
+            )  # fmt: skip
+        dot, dn2, dp2, k2, max_d2, sum_a, live, top1, top2, e1, e2, eb_max, vanished = _merge_blocks(part)
         excursion = e1 + e2 if n > 1 else -np.inf
         if not (excursion == excursion):
             excursion = np.inf

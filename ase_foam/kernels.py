@@ -26,7 +26,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .neighbors import min_image
+from .neighbors import BLOCK_ROWS, MAX_BLOCKS, _block_bounds, min_image, n_blocks  # noqa: F401
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -83,34 +83,6 @@ def _box_image(dx, dy, dz, box):
     that a loop over a chunk vectorises (the box as scalars: loads from H inside the loop block it)."""
     lx, ly, lz, ix, iy, iz = box
     return dx - lx * np.rint(dx * ix), dy - ly * np.rint(dy * iy), dz - lz * np.rint(dz * iz)
-
-
-# Threads take fixed blocks of rows: the block count depends on N only, never on the
-# thread count, so results are bit-identical for any number of threads. A block
-# writes its own rows' forces directly; a force on a bubble of another block is
-# spilled and added after all blocks, in block order. On spatially ordered input
-# (what the builders and the dynamics hand over) 4 blocks at N = 1e5 spill 7% of
-# the pairs: one thread pays 8% for the blocks, two run 1.85x faster than the
-# serial loop (12 blocks: 14%, +15% and 1.7x; docs/benchmarks.md).
-BLOCK_ROWS = 16384
-MAX_BLOCKS = 64
-
-
-@njit(cache=True, nogil=True)
-def n_blocks(n):
-    """Row blocks for N bubbles: the largest power of two <= N / BLOCK_ROWS (1: the serial loop), at most MAX_BLOCKS."""
-    b = 1
-    while 2 * b <= n // BLOCK_ROWS and 2 * b <= MAX_BLOCKS:
-        b *= 2
-    return b
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _block_bounds(n, nblocks):
-    bounds = np.empty(nblocks + 1, dtype=np.int64)
-    for b in range(nblocks + 1):
-        bounds[b] = (n * b) // nblocks
-    return bounds
 
 
 @njit(cache=True, nogil=True, inline="always", error_model="numpy")
@@ -249,9 +221,19 @@ def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, st
     threads numba is given (:func:`energy_forces_blocks`); the sums then
     differ from the serial loop's at round-off, the same for any thread count.
     """
-    return energy_forces_blocks(
-        pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status, n_blocks(pos.shape[0])
+    n = pos.shape[0]
+    nblocks = n_blocks(n)
+    if nblocks > 1:
+        return energy_forces_blocks(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status, nblocks)
+    # one block: the serial loop, without a parallel launch (~10 us, a quarter of the loop at N = 1e3)
+    none_j = np.empty(0, dtype=np.int64)
+    none_f = np.empty((0, 3))
+    energy, coincident, _ = _energy_forces_rows(
+        pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, 0, n, none_j, none_f
     )
+    if coincident:
+        _find_coincident(pos, radii, H, Hinv, ortho, offsets, partners, status)
+    return energy
 
 
 @njit(cache=True, nogil=True)
@@ -553,10 +535,22 @@ def forces_flux(
 
     Blocked over threads like :func:`energy_forces` from N = 2 * BLOCK_ROWS on.
     """
-    return forces_flux_blocks(
-        pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, status, force_scale,
-        n_blocks(pos.shape[0]),
+    n = pos.shape[0]
+    nblocks = n_blocks(n)
+    if nblocks > 1:
+        return forces_flux_blocks(
+            pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, status, force_scale,
+            nblocks,
+        )  # fmt: skip
+    none_j = np.empty(0, dtype=np.int64)
+    none_f = np.empty((0, 4))
+    energy, coincident, _ = _forces_flux_rows(
+        pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, force_scale, 0, n,
+        none_j, none_f,
     )  # fmt: skip
+    if coincident:
+        _find_coincident(pos, radii, H, Hinv, ortho, offsets, partners, status)
+    return energy
 
 
 @njit(cache=True, nogil=True)

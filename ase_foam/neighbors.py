@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .geometry import Box
 
@@ -50,6 +50,34 @@ def min_image(dx, dy, dz, H, Hinv, ortho):
         s0 * H[0, 1] + s1 * H[1, 1] + s2 * H[2, 1],
         s0 * H[0, 2] + s1 * H[1, 2] + s2 * H[2, 2],
     )
+
+
+# Threads take fixed blocks of rows (the force loops of :mod:`ase_foam.kernels`, the list build): the block count depends on N only, never on the
+# thread count, so results are bit-identical for any number of threads. A block
+# writes its own rows' forces directly; a force on a bubble of another block is
+# spilled and added after all blocks, in block order. On spatially ordered input
+# (what the builders and the dynamics hand over) 4 blocks at N = 1e5 spill 7% of
+# the pairs: one thread pays 8% for the blocks, two run 1.85x faster than the
+# serial loop (12 blocks: 14%, +15% and 1.7x; docs/benchmarks.md).
+BLOCK_ROWS = 16384
+MAX_BLOCKS = 64
+
+
+@njit(cache=True, nogil=True)
+def n_blocks(n):
+    """Row blocks for N bubbles: the largest power of two <= N / BLOCK_ROWS (1: the serial loop), at most MAX_BLOCKS."""
+    b = 1
+    while 2 * b <= n // BLOCK_ROWS and 2 * b <= MAX_BLOCKS:
+        b *= 2
+    return b
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _block_bounds(n, nblocks):
+    bounds = np.empty(nblocks + 1, dtype=np.int64)
+    for b in range(nblocks + 1):
+        bounds[b] = (n * b) // nblocks
+    return bounds
 
 
 @njit(cache=True, nogil=True)
@@ -121,12 +149,87 @@ def _face_gap(o, u):
     return 0.0
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _list_rows(
+    i0, i1, m0, pos, radii, H, Hinv, ortho, dim, r_buffer, ncell, cidx, ufrac, cell_start, members, spos, srad,
+    clen, out, start, cap, counts,
+):  # fmt: skip
+    """Partners of rows i0 .. i1-1 (the search of :func:`build_half_list`) into out[start + m0 : start + cap].
+
+    ``counts[i]`` receives each row's count. Returns (i1, entries written) when
+    done, or (row, entries before it) when ``out`` is full at that row, for
+    the caller to grow it and go on from there.
+    """
+    nx, ny, nz = ncell[0], ncell[1], ncell[2]
+    lo_k = np.empty(3, dtype=np.int64)
+    cnt_k = np.empty(3, dtype=np.int64)
+    ns_k = np.empty(3, dtype=np.int64)
+    full_k = np.empty(3, dtype=np.bool_)
+    m = m0
+    for i in range(i0, i1):
+        row_start = m
+        ai = radii[i]
+        if ai <= 0.0:
+            counts[i] = 0
+            continue  # a vanished bubble (a = 0) waiting to be dropped has no pairs
+        xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
+        reach = 2.0 * ai + r_buffer
+        reach2 = reach * reach
+        for k in range(3):
+            ns = int(math.ceil(reach / clen[k])) if k < dim else 0
+            ns_k[k] = ns
+            full_k[k] = 2 * ns + 1 >= ncell[k]
+            if full_k[k]:
+                lo_k[k] = 0
+                cnt_k[k] = ncell[k]
+            else:
+                lo_k[k] = cidx[i, k] - ns
+                cnt_k[k] = 2 * ns + 1
+        # Prune cells that lie entirely beyond the reach (the corners of the
+        # cube of cells); gaps are lower bounds of the distance to the cell.
+        for ox in range(cnt_k[0]):
+            gx = 0.0 if full_k[0] else _face_gap(ox - ns_k[0], ufrac[i, 0]) * clen[0]
+            if gx * gx >= reach2:
+                continue
+            cx = _wrap_index(lo_k[0] + ox, nx)
+            for oy in range(cnt_k[1]):
+                gy = 0.0 if full_k[1] else _face_gap(oy - ns_k[1], ufrac[i, 1]) * clen[1]
+                gxy = gx * gx + gy * gy if ortho else max(gx, gy) ** 2
+                if gxy >= reach2:
+                    continue
+                cy = _wrap_index(lo_k[1] + oy, ny)
+                for oz in range(cnt_k[2]):
+                    gz = 0.0 if full_k[2] else _face_gap(oz - ns_k[2], ufrac[i, 2]) * clen[2]
+                    gxyz = gxy + gz * gz if ortho else max(gxy, gz * gz)
+                    if gxyz >= reach2:
+                        continue
+                    cz = _wrap_index(lo_k[2] + oz, nz)
+                    c = (cx * ny + cy) * nz + cz
+                    for p in range(cell_start[c], cell_start[c + 1]):
+                        aj = srad[p]
+                        if aj <= 0.0:
+                            continue
+                        if aj > ai or (aj == ai and members[p] >= i):
+                            break  # sorted by (radius, index): nothing smaller follows
+                        dx, dy, dz = min_image(xi - spos[p, 0], yi - spos[p, 1], zi - spos[p, 2], H, Hinv, ortho)
+                        cut = ai + aj + r_buffer
+                        if dx * dx + dy * dy + dz * dz < cut * cut:
+                            if m == cap:
+                                return i, row_start  # full: the caller grows ``out`` and goes on from row i
+                            out[start + m] = members[p]
+                            m += 1
+        counts[i] = m - row_start
+    return i1, m
+
+
 @njit(cache=True, nogil=True)
-def build_half_list(pos, radii, H, Hinv, ortho, dim, r_buffer, cell_size, partners):
+def build_half_list(pos, radii, H, Hinv, ortho, dim, r_buffer, cell_size, partners, nblocks=0):
     """Build the non-redundant buffered list; returns (offsets, partners, n_pairs).
 
     ``partners`` is a work buffer, reused when large enough and replaced by a
-    larger one (doubling) otherwise.
+    larger one (doubling) otherwise. The rows are searched in ``nblocks``
+    blocks (0: :func:`n_blocks`), one thread each, and joined in order: the
+    list is the same for any block or thread count.
     """
     n = pos.shape[0]
     heights = np.empty(3)
@@ -191,73 +294,84 @@ def build_half_list(pos, radii, H, Hinv, ortho, dim, r_buffer, cell_size, partne
         spos[p, 2] = pos[m, 2]
         srad[p] = radii[m]
 
-    offsets = np.empty(n + 1, dtype=np.int64)
-    cap = partners.shape[0]
-    m_pairs = 0
-    lo_k = np.empty(3, dtype=np.int64)
-    cnt_k = np.empty(3, dtype=np.int64)
-    ns_k = np.empty(3, dtype=np.int64)
-    full_k = np.empty(3, dtype=np.bool_)
     clen = np.empty(3)
     for k in range(3):
         clen[k] = heights[k] / ncell[k] if k < dim else 0.0
+    counts = np.empty(n, dtype=np.int64)
+    if nblocks <= 0:
+        nblocks = n_blocks(n)
+    if nblocks == 1:
+        m_pairs = 0
+        i = 0
+        while True:
+            i, m_pairs = _list_rows(
+                i, n, m_pairs, pos, radii, H, Hinv, ortho, dim, r_buffer, ncell, cidx, ufrac, cell_start, members,
+                spos, srad, clen, partners, 0, partners.shape[0], counts,
+            )  # fmt: skip
+            if i == n:
+                break
+            grown = np.empty(max(2 * partners.shape[0], 16), dtype=partners.dtype)
+            grown[:m_pairs] = partners[:m_pairs]
+            partners = grown
+    else:
+        partners, m_pairs = _list_blocks(
+            nblocks, pos, radii, H, Hinv, ortho, dim, r_buffer, ncell, cidx, ufrac, cell_start, members, spos, srad,
+            clen, partners, counts,
+        )  # fmt: skip
+    offsets = np.empty(n + 1, dtype=np.int64)
+    offsets[0] = 0
     for i in range(n):
-        offsets[i] = m_pairs
-        ai = radii[i]
-        if ai <= 0.0:
-            continue  # a vanished bubble (a = 0) waiting to be dropped has no pairs
-        xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
-        reach = 2.0 * ai + r_buffer
-        reach2 = reach * reach
-        for k in range(3):
-            ns = int(math.ceil(reach / clen[k])) if k < dim else 0
-            ns_k[k] = ns
-            full_k[k] = 2 * ns + 1 >= ncell[k]
-            if full_k[k]:
-                lo_k[k] = 0
-                cnt_k[k] = ncell[k]
-            else:
-                lo_k[k] = cidx[i, k] - ns
-                cnt_k[k] = 2 * ns + 1
-        # Prune cells that lie entirely beyond the reach (the corners of the
-        # cube of cells); gaps are lower bounds of the distance to the cell.
-        for ox in range(cnt_k[0]):
-            gx = 0.0 if full_k[0] else _face_gap(ox - ns_k[0], ufrac[i, 0]) * clen[0]
-            if gx * gx >= reach2:
-                continue
-            cx = _wrap_index(lo_k[0] + ox, nx)
-            for oy in range(cnt_k[1]):
-                gy = 0.0 if full_k[1] else _face_gap(oy - ns_k[1], ufrac[i, 1]) * clen[1]
-                gxy = gx * gx + gy * gy if ortho else max(gx, gy) ** 2
-                if gxy >= reach2:
-                    continue
-                cy = _wrap_index(lo_k[1] + oy, ny)
-                for oz in range(cnt_k[2]):
-                    gz = 0.0 if full_k[2] else _face_gap(oz - ns_k[2], ufrac[i, 2]) * clen[2]
-                    gxyz = gxy + gz * gz if ortho else max(gxy, gz * gz)
-                    if gxyz >= reach2:
-                        continue
-                    cz = _wrap_index(lo_k[2] + oz, nz)
-                    c = (cx * ny + cy) * nz + cz
-                    for p in range(cell_start[c], cell_start[c + 1]):
-                        aj = srad[p]
-                        if aj <= 0.0:
-                            continue
-                        if aj > ai or (aj == ai and members[p] >= i):
-                            break  # sorted by (radius, index): nothing smaller follows
-                        dx, dy, dz = min_image(xi - spos[p, 0], yi - spos[p, 1], zi - spos[p, 2], H, Hinv, ortho)
-                        cut = ai + aj + r_buffer
-                        if dx * dx + dy * dy + dz * dz < cut * cut:
-                            j = members[p]
-                            if m_pairs == cap:
-                                cap = max(2 * cap, 16)
-                                grown = np.empty(cap, dtype=partners.dtype)
-                                grown[:m_pairs] = partners[:m_pairs]
-                                partners = grown
-                            partners[m_pairs] = j
-                            m_pairs += 1
-    offsets[n] = m_pairs
+        offsets[i + 1] = offsets[i] + counts[i]
     return offsets, partners, m_pairs
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _list_blocks(
+    nblocks, pos, radii, H, Hinv, ortho, dim, r_buffer, ncell, cidx, ufrac, cell_start, members, spos, srad, clen,
+    partners, counts,
+):  # fmt: skip
+    """The row search of :func:`build_half_list` in blocks, one thread each, joined in block order.
+
+    Each block writes into its own slice of a work buffer sized from the last
+    build (``partners``); a block that fills its slice is finished serially
+    in a buffer of its own. Returns (partners, n_pairs).
+    """
+    n = pos.shape[0]
+    bounds = _block_bounds(n, nblocks)
+    cap = max(1024, (partners.shape[0] + partners.shape[0] // 4) // nblocks + 256)
+    work = np.empty(nblocks * cap, dtype=partners.dtype)
+    reached = np.zeros(nblocks, dtype=np.int64)
+    written = np.zeros(nblocks, dtype=np.int64)
+    for b in prange(nblocks):
+        reached[b], written[b] = _list_rows(
+            bounds[b], bounds[b + 1], 0, pos, radii, H, Hinv, ortho, dim, r_buffer, ncell, cidx, ufrac, cell_start,
+            members, spos, srad, clen, work, b * cap, cap, counts,
+        )  # fmt: skip
+    total = 0
+    for b in range(nblocks):
+        if reached[b] < bounds[b + 1]:
+            total += 2 * written[b] + 2 * cap  # finished below with room to grow
+        else:
+            total += written[b]
+    if partners.shape[0] < total:
+        partners = np.empty(max(total, 2 * partners.shape[0]), dtype=partners.dtype)
+    m = 0
+    for b in range(nblocks):
+        for q in range(written[b]):
+            partners[m + q] = work[b * cap + q]
+        m += written[b]
+        i = reached[b]
+        while i < bounds[b + 1]:  # this block outgrew its slice: go on in partners itself
+            i, m = _list_rows(
+                i, bounds[b + 1], m, pos, radii, H, Hinv, ortho, dim, r_buffer, ncell, cidx, ufrac, cell_start,
+                members, spos, srad, clen, partners, 0, partners.shape[0], counts,
+            )  # fmt: skip
+            if i < bounds[b + 1]:
+                grown = np.empty(2 * partners.shape[0], dtype=partners.dtype)
+                for q in range(m):
+                    grown[q] = partners[q]
+                partners = grown
+    return partners, m
 
 
 @njit(cache=True, nogil=True)
@@ -340,6 +454,24 @@ def refresh(pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, 
         )
         return offsets, partners, True
     return offsets, partners, False
+
+
+@njit(cache=True, nogil=True)
+def take_rows(src, order, out):
+    """out[k] = src[order[k]] for an (N, c) ``src`` (a foam into an internal order)."""
+    for k in range(order.shape[0]):
+        i = order[k]
+        for c in range(src.shape[1]):
+            out[k, c] = src[i, c]
+
+
+@njit(cache=True, nogil=True)
+def put_rows(src, order, out):
+    """out[order[k]] = src[k] for an (N, c) ``src`` (per-bubble results back into the user's order)."""
+    for k in range(order.shape[0]):
+        i = order[k]
+        for c in range(src.shape[1]):
+            out[i, c] = src[k, c]
 
 
 @njit(cache=True, nogil=True)

@@ -207,24 +207,34 @@ def remove_vanished_listed(
 ):  # fmt: skip
     """:func:`remove_vanished` with the contacts found through the Verlet list; records each removal.
 
-    Same rule and the same arithmetic as :func:`remove_vanished` (contacts at
-    ``pos`` with ``radii_before``, their volumes summed in ascending index
-    order). The list holds every such contact while
+    Same rule as :func:`remove_vanished`: contacts at ``pos`` with
+    ``radii_before``, their volumes summed in ascending index order, so a
+    bubble with contacts gives the same volumes to the bit. The list holds
+    every such contact while
     e_k + max_i e_i <= r_buffer, e_i = |r_i - r_i^ref| + (a_i^before - a_i^ref)
     (the buffer criterion of :mod:`ase_foam.neighbors` at this state);
-    ``e_max`` is that maximum (NaN: computed here). Where it fails, or a
-    bubble touched none, the residual goes the slow way (every bubble
-    searched, or shared by all).
+    ``e_max`` is that maximum (NaN: computed here); where it fails every
+    bubble is searched.
+
+    A rattler's residual is shared by every live bubble, which scales all
+    volumes by 1 + r/S (S the live volume). The rattlers of one call (in the
+    dynamics most removals are rattlers: b_mf shrinks them) are applied
+    together, after the bubbles with contacts, as the product of their
+    factors: one pass over the foam instead of one per rattler, the same
+    volumes to round-off.
 
     ``radii`` and ``inv_a`` (if of length N) of the bubbles whose volume
-    changed are updated. ``removed[m]`` gets the index and ``rem_info[m]``
-    (t, last radius, step) for m below the capacity. Returns (the new count,
-    which may exceed the capacity; the sum of the radius changes; whether
-    every bubble's volume changed, so the caller recomputes all radii).
+    changed are updated when only contacts changed. ``removed[m]`` gets the
+    index and ``rem_info[m]`` (t, last radius, step), in index order, for m
+    below the capacity. Returns (the new count, which may exceed the
+    capacity; the sum of the radius changes; whether every volume changed, so
+    that the caller recomputes all radii).
     """
     n = vol.shape[0]
     d_radii = 0.0
     everyone = False
+    rattlers = np.empty(0)
+    n_rattlers = 0
     for k in range(n):
         if vol[k] > 0.0 or radii_before[k] <= 0.0:
             continue
@@ -246,8 +256,12 @@ def remove_vanished_listed(
                     if inv_a.shape[0] == n:
                         inv_a[i] = 1.0 / a if a > 0.0 else 0.0
             else:
-                _share_with_all(vol, residual)  # a rattler
-                everyone = True
+                if n_rattlers == rattlers.shape[0]:
+                    grown = np.empty(max(8, 2 * n_rattlers))
+                    grown[:n_rattlers] = rattlers[:n_rattlers]
+                    rattlers = grown
+                rattlers[n_rattlers] = residual
+                n_rattlers += 1
         else:
             _share_with_contacts(k, vol, pos, radii_before, H, Hinv, ortho, residual)
             everyone = True
@@ -257,4 +271,18 @@ def remove_vanished_listed(
             rem_info[n_removed, 1] = radii_before[k]
             rem_info[n_removed, 2] = step
         n_removed += 1
+    if n_rattlers:  # (live_volume > 0 while any bubble lives)
+        live_volume = 0.0
+        for i in range(n):
+            if vol[i] > 0.0:
+                live_volume += vol[i]
+        factor = 1.0
+        for m in range(n_rattlers):
+            if live_volume > 0.0:
+                factor *= 1.0 + rattlers[m] / live_volume
+                live_volume += rattlers[m]
+        for i in range(n):
+            if vol[i] > 0.0:
+                vol[i] *= factor
+        everyone = True
     return n_removed, d_radii, everyone

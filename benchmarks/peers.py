@@ -396,6 +396,7 @@ def bench(n: int, rounds: int, with_jax: bool, with_lepton: bool) -> list[dict]:
         AseFoam.label: lambda k: [ours.call() for _ in range(k)],
         "ase_foam get_forces": lambda k: [ours.through_ase() for _ in range(k)],
         "ase_foam kernel, shuffled input": lambda k: [shuffled.call() for _ in range(k)],
+        "ase_foam get_forces, shuffled input": lambda k: [shuffled.through_ase() for _ in range(k)],
     }
     for label, code in codes.items():
         if isinstance(code, Lammps):

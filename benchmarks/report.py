@@ -505,6 +505,7 @@ def peers_section(lines):
         "ase_foam kernel",
         "ase_foam get_forces",
         "ase_foam kernel, shuffled input",
+        "ase_foam get_forces, shuffled input",
         "LAMMPS harmonic/cut, 64 types",
         "LAMMPS lepton/sphere",
         "JAX-MD",
@@ -554,7 +555,12 @@ def peers_section(lines):
 
     lammps = {n: ratio(n, "LAMMPS harmonic/cut, 64 types") for n in sizes}
     tax = {n: ratio(n, "ase_foam get_forces") for n in sizes}
-    order = {n: ratio(n, "ase_foam kernel, shuffled input") for n in sizes}
+
+    def vs_get_forces(n):
+        a, b = get.get((n, "ase_foam get_forces, shuffled input")), get.get((n, "ase_foam get_forces"))
+        return None if a is None or b is None else a["ns_per_bubble"] / b["ns_per_bubble"]
+
+    order = {n: vs_get_forces(n) for n in sizes}
     euler = get.get((10_000, "ase_foam Euler step, ripening on"))
     euler_off = get.get((10_000, "ase_foam Euler step, ripening off"))
     euler_flux = get.get((10_000, "ase_foam Euler step, ripening on, no removals"))
@@ -603,7 +609,8 @@ def peers_section(lines):
         ),
         f"| 3. `get_forces` within 1.2x of the kernel at N >= 1e3 | {span(tax)} | "
         f"{yes(all(v is not None and v <= 1.2 for v in tax.values()))} |",
-        f"| 4. any input order within 1.1x of the best | shuffled input {span(order)} | "
+        f"| 4. any input order within 1.1x of the best | `get_forces` on shuffled input {span(order)} of the same "
+        "foam in Z-order (scattered input of N >= 8192 is computed in Z-order and answered in its own) | "
         f"{yes(all(v is not None and v <= 1.1 for v in order.values()))} |",
         threads_row(d),
         "| 6. N = 1e6 ripening step within 1.5x of N = 1e4, memory under 2 GB | "

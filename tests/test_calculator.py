@@ -7,6 +7,7 @@ from conftest import dense_foam, rel_err
 from reference import brute_contacts, brute_force
 
 from ase_foam import BubbleCalculator, foam_from_positions, random_foam
+from ase_foam.calculator import CoincidentBubblesError
 from ase_foam.geometry import FoamInputError, MinimumImageError
 
 CASES = [(3, 0.0, 250), (2, 0.0, 80), (3, 0.08, 250), (2, 0.1, 80)]
@@ -372,3 +373,30 @@ def test_repeated_calls_refill_the_calculators_copy_and_still_catch_bad_input():
     atoms.arrays["radii"][2] = 1.0
     del atoms[[0]]  # fewer bubbles: a new copy
     assert len(atoms.get_forces()) == 199 and len(atoms.calc.atoms) == 199
+
+
+def test_scattered_input_is_computed_in_z_order_and_answered_in_the_users():
+    """A large foam in random order (a file from another code) is sorted internally; results come back in its order."""
+    from ase_foam.calculator import SORT_MIN_BUBBLES
+
+    ordered = random_foam(SORT_MIN_BUBBLES + 1000, phi=0.8, seed=3)
+    perm = np.random.default_rng(0).permutation(len(ordered))
+    shuffled = ordered[perm]
+    for a in (ordered, shuffled):
+        a.calc = BubbleCalculator()
+    props = ("forces", "energies", "stresses")
+    ref = {p: ordered.calc.get_property(p, ordered) for p in props}
+    got = {p: shuffled.calc.get_property(p, shuffled) for p in props}
+    assert not ordered.calc._scattered and shuffled.calc._scattered
+    for p in props:
+        assert np.abs(got[p] - ref[p][perm]).max() <= 1e-13 * np.abs(ref[p]).max()
+    assert shuffled.get_potential_energy() == pytest.approx(ordered.get_potential_energy(), rel=1e-13)
+    assert np.allclose(shuffled.get_stress(), ordered.get_stress(), rtol=1e-12, atol=0)
+    # moves keep the order until the list is rebuilt, then take a fresh one
+    shuffled.positions += 1e-4
+    ordered.positions += 1e-4
+    assert np.abs(shuffled.get_forces() - ordered.get_forces()[perm]).max() <= 1e-13 * np.abs(ref["forces"]).max()
+    # a coincident pair is named by the user's indices
+    shuffled.positions[7] = shuffled.positions[11]
+    with pytest.raises(CoincidentBubblesError, match=r"bubbles (7 and 11|11 and 7)"):
+        shuffled.get_forces()

@@ -117,3 +117,16 @@ def test_dropping_bubbles_keeps_a_valid_list_without_a_rebuild():
     assert e_drop == pytest.approx(e_fresh, rel=1e-13)
     assert np.allclose(f_drop, f_fresh, atol=1e-14)
     assert nl.ref_positions.shape == (keep.sum(), 3) and not nl.needs_rebuild(pos[keep], radii[keep], box)
+
+
+def test_the_list_is_the_same_for_any_block_count_and_buffer():
+    """The rows are searched in blocks (one thread each) and joined in order: the serial list, bit for bit."""
+    atoms = random_foam(3000, phi=0.8, seed=8)
+    box = box_of(atoms)
+    pos, a = np.ascontiguousarray(atoms.positions), atoms.arrays["radii"]
+    args = (pos, a, box.H, box.Hinv, box.ortho, 3, 0.3 * a.mean(), 3 * a.mean())
+    o1, p1, m1 = build_half_list(*args, np.empty(0, dtype=np.int32), 1)
+    for nblocks in (2, 5, 64):
+        for buffer in (0, 100, m1):  # from an empty buffer, one that overflows in the blocks, one that fits
+            o, p, m = build_half_list(*args, np.empty(buffer, dtype=np.int32), nblocks)
+            assert m == m1 and np.array_equal(o, o1) and np.array_equal(p[:m], p1[:m1])

@@ -19,7 +19,7 @@ def foam2d():
 
 
 def _vanishing_state(dim, seed, moved=0.0):
-    """A dense foam, its list, and a few bubbles (a rattler among them) driven to a small negative volume."""
+    """A dense foam, its list, and a few bubbles with contacts driven to a small negative volume."""
     atoms = random_foam(400 if dim == 3 else 200, phi=0.8, dim=dim, seed=seed)
     box = box_of(atoms)
     pos = np.ascontiguousarray(atoms.positions)
@@ -29,8 +29,10 @@ def _vanishing_state(dim, seed, moved=0.0):
     rng = np.random.default_rng(seed)
     pos = pos + rng.normal(scale=moved, size=pos.shape) * (np.arange(3) < dim)
     vol = sphere_volume(radii, dim)
-    gone = rng.choice(len(radii), 5, replace=False)
-    vol[gone] = -1e-3 * vol[gone]
+    atoms.calc = BubbleCalculator()
+    touching = np.flatnonzero(atoms.calc.get_coordination(atoms) > 0)  # none a rattler
+    gone = rng.choice(touching, 5, replace=False)
+    vol[gone] = -1e-8 * vol[gone]  # the overshoot of one step: tiny
     return box, pos, radii, vol, nl, gone
 
 
@@ -68,6 +70,20 @@ def test_listed_removal_equals_the_search_of_every_bubble(dim, moved):
     assert np.all(listed[gone] == 0.0)
     live = vol > 0
     assert listed[live].sum() == pytest.approx(vol.sum(), rel=1e-14)  # the residuals are taken, not lost
+
+
+@pytest.mark.parametrize("dim", [3, 2])
+def test_rattlers_of_one_step_share_their_residuals_with_all_in_one_pass(dim):
+    box, pos, radii, vol, nl, gone = _vanishing_state(dim, seed=5)
+    radii = radii.copy()
+    radii[gone[:3]] = 1e-7  # three of them touch nothing: rattlers
+    brute, listed, rec_b, rec_l, _ = _remove_both(box, pos, radii, vol, nl, dim)
+    assert np.array_equal(rec_b, rec_l)
+    assert np.all(listed[gone] == 0.0)
+    live = listed > 0
+    # the rattlers' factors applied together: the sequential volumes to round-off, the total exact
+    assert np.abs(listed[live] / brute[live] - 1).max() < 1e-14
+    assert listed.sum() == pytest.approx(vol[vol > 0].sum() + vol[vol <= 0].sum(), rel=1e-14)
 
 
 def test_the_listed_search_uses_the_list():
