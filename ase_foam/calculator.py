@@ -241,7 +241,7 @@ class BubbleCalculator(Calculator):
             raise ValueError("no atoms: pass atoms or attach this calculator and compute first")
         return atoms
 
-    def _snapshot(self, atoms: Atoms) -> Atoms:
+    def _snapshot(self, atoms: Atoms, system_changes=all_changes) -> Atoms:
         """The calculator's copy of ``atoms`` (ASE's contract), refilled in place when it can be.
 
         ``Calculator.calculate`` makes a new ``atoms.copy()`` on every call, and
@@ -260,6 +260,12 @@ class BubbleCalculator(Calculator):
             or any(snap.arrays[k].shape != v.shape or snap.arrays[k].dtype != v.dtype for k, v in atoms.arrays.items())
         ):
             return atoms.copy()
+        if set(system_changes) <= {"positions"}:
+            # only the positions moved (check_state compared numbers, radii, cell and pbc): the
+            # arrays the model reads are current; this is the common call of an optimiser or a dynamics
+            np.copyto(snap.positions, atoms.positions)
+            snap.info = dict(atoms.info)
+            return snap
         for k, v in atoms.arrays.items():
             np.copyto(snap.arrays[k], v)
         snap.cell.array[:] = atoms.cell.array
@@ -335,7 +341,7 @@ class BubbleCalculator(Calculator):
             if not allow_calculation:
                 return None
             if self.use_cache:
-                self.atoms = self._snapshot(atoms)
+                self.atoms = self._snapshot(atoms, system_changes)
             self._snapped = True
             try:
                 self.calculate(atoms, [name], system_changes)

@@ -387,16 +387,16 @@ def same_array(a: np.ndarray, b: np.ndarray) -> bool:
 
     ``np.array_equal`` costs a few microseconds of Python and a temporary per
     call, more than the pair loop's share of a small foam. Small arrays
-    (cells, pbc) are compared as bytes, large float arrays by a numba loop;
+    (cells, pbc) are compared as bytes, large numeric arrays by a numba loop;
     NaN is never equal to itself, as in ``np.array_equal``, except as identical
     bytes in a small array (a spurious "equal" there only skips a recheck of
     a state that was already refused).
     """
     if a.shape != b.shape or a.dtype != b.dtype:
         return a.shape == b.shape and bool(np.array_equal(a, b))
-    if a.size <= 64 or a.dtype != np.float64:
+    if a.size <= 64 or a.dtype.kind not in "biuf":
         return a.tobytes() == b.tobytes()
-    return bool(_equal_values(a.reshape(-1), b.reshape(-1)))
+    return bool(_equal_values(a.reshape(-1), b.reshape(-1)))  # no temporaries (tobytes copies both)
 
 
 @njit(cache=True, nogil=True)

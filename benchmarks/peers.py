@@ -111,7 +111,9 @@ class AseFoam:
         self.atoms.calc = BubbleCalculator(skin=SKIN)
         self.atoms.get_forces()
         rng = np.random.default_rng(0)
-        self.kicks = 1e-9 * rng.standard_normal((2, self.n, 3))
+        # two states a tiny kick apart, swapped in (no copy): every call sees new positions,
+        # and the time is the calculator's alone
+        self.kicked = [self.atoms.positions + 1e-9 * rng.standard_normal((self.n, 3)) for _ in range(2)]
         self.k = 0
 
     def call(self) -> float:
@@ -121,7 +123,7 @@ class AseFoam:
         )
 
     def through_ase(self) -> None:
-        self.atoms.positions += self.kicks[self.k % 2] * (1 - 2 * (self.k // 2 % 2))  # back and forth
+        self.atoms.arrays["positions"] = self.kicked[self.k % 2]
         self.k += 1
         self.atoms.get_forces()
 
