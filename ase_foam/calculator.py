@@ -50,8 +50,9 @@ class FoamState:
 
 # Input order: a foam whose consecutive bubbles are far apart (a file from another code,
 # positions drawn by the user) scatters the pair loop's memory accesses. From this many
-# bubbles on (below it the state sits in cache) such input is computed in Z-order.
-SORT_MIN_BUBBLES = 8192
+# bubbles on such input is computed in Z-order. Below it the state sits in cache: at N = 1e4
+# scattered input costs the kernel 1.06x, less than the permutation would (1.15x, measured).
+SORT_MIN_BUBBLES = 32768
 SORT_SPREAD = 8.0  # median distance of consecutive bubbles, in mean radii, beyond which to sort
 
 

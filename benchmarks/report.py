@@ -474,6 +474,30 @@ def auto_section() -> None:
     path.write_text(text[:i] + "\n" + "\n".join(lines) + "\n" + text[j:])
 
 
+def history_table(d) -> list[str]:
+    """The ripening step before and after this issue's changes (``history`` in peers.json), same machine."""
+    hist = d.get("history")
+    if not hist:
+        return []
+    label = "ase_foam Euler step, ripening on"
+    out = [
+        "The ripening Euler step (one thread) through this issue's changes, same machine and protocol:",
+        "",
+        "| commit | state of the code | N = 1e4 | N = 1e5 | N = 1e6 (against N = 1e4) |",
+        "|---|---|---|---|---|",
+    ]
+    now = {"commit": d["machine"].get("commit", "?"), "what": "now", "rows": d["rows"], "million": d.get("million")}
+    for h in [*hist, now]:
+        rows = {(r["n"], r["code"]): r for r in h["rows"]}
+        cells = [
+            f"{rows[(n, label)]['ns_per_bubble']:.0f} ns" if (n, label) in rows else "-" for n in (10_000, 100_000)
+        ]
+        m = h.get("million")
+        big = f"{m['ns_per_bubble_step_large']:.0f} ns ({m['ratio']:.1f}x)" if m else "-"
+        out.append(f"| {h['commit']} | {h['what']} | " + " | ".join(cells) + f" | {big} |")
+    return [*out, ""]
+
+
 def threads_row(d) -> str:
     """Goal 5's row: each path's speed-up on 2 threads at the largest N, from peers.py --threads-only."""
     th = d.get("threads")
@@ -565,18 +589,6 @@ def peers_section(lines):
     euler_off = get.get((10_000, "ase_foam Euler step, ripening off"))
     euler_flux = get.get((10_000, "ase_foam Euler step, ripening on, no removals"))
     big = d.get("million")
-    before = d.get("before_list_drop")  # the Euler rows as measured with a rebuild per removal
-    before_drop = ""
-    if before:
-        pairs = []
-        for r in before["rows"]:
-            now = get.get((r["n"], r["code"]))
-            if r["code"] == "ase_foam Euler step, ripening on" and now:
-                pairs.append(f"{r['ns_per_bubble']:.0f} -> {now['ns_per_bubble']:.0f} ns at N = {r['n']:,}")
-        if pairs:
-            before_drop = f", which took the step with removals from {', '.join(pairs)} (same machine, " + (
-                f"commit {before['commit']} before)"
-            )
 
     def span(values):
         v = [x for x in values.values() if x is not None]
@@ -610,39 +622,52 @@ def peers_section(lines):
         f"| 3. `get_forces` within 1.2x of the kernel at N >= 1e3 | {span(tax)} | "
         f"{yes(all(v is not None and v <= 1.2 for v in tax.values()))} |",
         f"| 4. any input order within 1.1x of the best | `get_forces` on shuffled input {span(order)} of the same "
-        "foam in Z-order (scattered input of N >= 8192 is computed in Z-order and answered in its own) | "
+        "foam in Z-order (scattered input of N >= 32768 is computed in Z-order and answered in its own) | "
         f"{yes(all(v is not None and v <= 1.1 for v in order.values()))} |",
         threads_row(d),
         "| 6. N = 1e6 ripening step within 1.5x of N = 1e4, memory under 2 GB | "
         + (
             f"{big['ns_per_bubble_step_large']:.0f} against {big['ns_per_bubble_step_small']:.0f} ns "
-            f"({big['ratio']:.2f}x: removals, each O(N), on a fresh foam), peak {big['peak_rss_mb']:.0f} MB | "
+            f"({big['ratio']:.2f}x, one thread, a fresh relaxed foam whose rattlers vanish every step), peak "
+            f"{big['peak_rss_mb']:.0f} MB | "
             f"{yes(big['ratio'] <= 1.5 and big['peak_rss_mb'] < 2048)} |"
             if big
             else "not measured (`--million`) | |"
         ),
         "",
-        "What the kernel does now: the list is walked in chunks of 64 entries across rows; each chunk is "
+        *history_table(d),
+        "What the kernel does: the list is walked in chunks of 64 entries across rows; each chunk is "
         "gathered (owners, separations, radii), then its arithmetic (minimum image, square root, division, "
         "contact selects) runs with no branch and no indirection, which LLVM vectorises (AVX-512 here), then "
-        "the forces are scattered with the owner's sum kept in registers. The old loop branched on contact, "
-        "a branch mispredicted for about one listed pair in three, and its rows (~4 entries in 3D) were too "
-        "short to vectorise. Forces and energies are bit-identical to the old loop (tests/test_kernels.py), "
-        "so no trajectory changed. What limits it now: the scalar gather and scatter (each listed pair "
-        "loads two positions and stores two forces), about a third of the listed pairs being buffer pairs "
-        "that are evaluated for nothing, and, for shuffled input, partners scattered in memory (no internal "
-        "spatial sort yet; LAMMPS sorts atoms every 1000 steps). The ripening step's largest extra cost is "
-        "not the flux but removals. Each vanished bubble returns the jitted loop to Python, which deletes it "
-        "from the arrays and the Atoms. Until this session it also rebuilt the list (~80 ms at N = 1e5); now "
-        "the list drops it in place (`neighbors.drop_bubbles`)"
-        + before_drop
-        + ". What is left is O(N) per removal (the Python "
-        "round trip, array compaction, and `remove_vanished` scanning every bubble for the vanished one's "
-        "contacts) while removals per step grow with N: keeping dead bubbles in place until a frame and "
-        "finding contacts through the list is the next step for goals 2 and 6. "
-        "`get_forces` pays a fixed ~20-30 us of ASE protocol per call, which dominates at N = 1e3; from 1e4 "
-        "on, the O(N) copies that ASE's contract asks for (the calculator's copy of the atoms, the result "
-        "copies) keep it near 1.4x.",
+        "the forces are scattered with the owner's sum kept in registers. From N = 32768 on, the rows are split "
+        "into blocks whose number depends on N alone (4 at N = 1e5), one thread per block, and a force on a "
+        "bubble of another block is spilled and added after the blocks in block order: results are "
+        "bit-identical for any thread count (tests/test_threads.py), at a cost of a few percent on one thread. "
+        "The list build searches its rows in the same blocks, and the Euler step's pass over the bubbles runs "
+        "in them too. What limits each goal, measured:",
+        "",
+        "* **1 (LAMMPS):** the scalar gather and scatter (each listed pair loads two positions and stores two "
+        "forces) and the buffer pairs (about a third of the listed pairs) evaluated for nothing.",
+        "* **2 (the ripening step):** the flux kernel costs ~15 ns per bubble more than the force kernel (the "
+        "contact area, the radii and 1/a gathers, the flux scatter), and the pass over the bubbles ~15 ns more "
+        "with ripening (a cube root and a division per bubble, in libm: numba's LLVM has no vector cube root). "
+        "Removals no longer leave the loop: a vanished bubble stays with a = 0 until the loop returns, its "
+        "contacts come from the list, and the rattlers of one step (nearly every removal: b_mf shrinks them) "
+        "share their residual with all bubbles in one pass; what a removal step still costs is that pass and "
+        "an exact recompute of every radius from its volume.",
+        "* **3 (`get_forces`):** ASE's contract costs ~7 passes over the arrays per call: the copy of the "
+        "positions into the calculator's atoms, comparisons of positions, numbers and radii with the last "
+        "call, the check that positions are finite, the Verlet-buffer test and the copy of the returned "
+        "forces (profiled: ~18 ns per bubble at N = 1e4), plus ~20 us of Python at N = 1e3.",
+        "* **4 (input order):** scattered input (consecutive bubbles more than 8 mean radii apart, N >= 32768) is "
+        "computed in Z-order and answered in the user's order; the permutation costs two O(N) gathers per "
+        "call. FIRE and the dynamics take the user's order as it is (the builders hand over Z-ordered foams).",
+        "* **5 (threads):** the kernels scale (~1.9x); get_forces, FIRE and the Euler step keep serial parts: "
+        "the ASE path above, FIRE's vector updates, the binning of the list build, and the removals.",
+        "* **6 (N = 1e6):** the rattler removals, ~10 per step at N = 1e6 (one pass over the foam each step), "
+        "list rebuilds (~700 ns per bubble each, serial binning), and memory traffic: at N = 1e6 the state no "
+        "longer fits in cache.",
+        "",
         "",
     ]
 
