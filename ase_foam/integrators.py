@@ -58,7 +58,7 @@ from numba import njit, prange
 
 from . import kernels
 from .neighbors import max_image_contacts, max_pair_excursion, rebuild, refresh
-from .ripening import apply_rate_law, radii_from_volumes, remove_vanished_listed
+from .ripening import apply_rate_law, list_owners, radii_from_volumes, remove_vanished_listed
 
 EULER, HEUN, RK4, BS23, ROS1, ROS2 = 0, 1, 2, 3, 4, 5
 METHODS = {"euler": EULER, "heun": HEUN, "rk4": RK4, "bs23": BS23, "ros1": ROS1, "ros2": ROS2}
@@ -627,6 +627,9 @@ def _euler_loop(
     excursion = max_pair_excursion(pos, radii, ref_pos, ref_rad)
     nblocks = kernels.n_blocks(n)  # the force loops' blocks: results do not depend on the thread count
     part = np.zeros((nblocks, N_PART))
+    owner_start = np.empty(0, dtype=np.int64)  # the list's transpose, built at the first removal after a build
+    owner_rows = np.empty(0, dtype=partners.dtype)
+    owners_of_build = -1
     while True:
         if cnt[C_HAVEK1] == 0:
             offsets, partners = _fused_eval(
@@ -672,9 +675,12 @@ def _euler_loop(
         if vanished:
             # the vanished bubbles stay in place with a = 0 (the kernels skip them) until the
             # caller drops them; the volumes their removal changed give new radii, <a> and excursion
+            if owners_of_build != cnt[C_BUILDS]:  # the list changed: its transpose, once per build
+                owner_start, owner_rows = list_owners(offsets, partners)
+                owners_of_build = cnt[C_BUILDS]
             n_removed, d_radii, everyone = remove_vanished_listed(
-                vol, pos, rad_before, radii, inv_a, dim, H, Hinv, ortho, offsets, partners, ref_pos, ref_rad,
-                r_buffer, eb_max, removed, rem_info, n_removed, fs[F_T], steps,
+                vol, pos, rad_before, radii, inv_a, dim, H, Hinv, ortho, offsets, partners, owner_start, owner_rows,
+                ref_pos, ref_rad, r_buffer, eb_max, removed, rem_info, n_removed, fs[F_T], steps,
             )  # fmt: skip
             if everyone:
                 mean_a, top1, top2 = radii_from_volumes(vol, radii, dim)
@@ -1026,8 +1032,9 @@ def advance(
         if vanished:
             # radii, <a> and the top two follow from the volumes below
             n_removed, _, _ = remove_vanished_listed(
-                vol, pos, rad_before, radii, kv[1, :0], dim, H, Hinv, ortho, offsets, partners, ref_pos, ref_rad,
-                r_buffer, np.nan, removed, rem_info, n_removed, fs[F_T], steps,
+                vol, pos, rad_before, radii, kv[1, :0], dim, H, Hinv, ortho, offsets, partners,
+                np.empty(0, dtype=np.int64), partners[:0], ref_pos, ref_rad, r_buffer, np.nan, removed, rem_info,
+                n_removed, fs[F_T], steps,
             )  # fmt: skip
             cnt[C_HAVEK1] = 0
             if n_removed >= removed.shape[0] // 2:

@@ -167,31 +167,62 @@ def largest_buffer_excursion(pos, radii_before, ref_pos, ref_rad):
 
 
 @njit(cache=True, nogil=True)
-def _listed_contacts(k, vol, pos, radii_before, H, Hinv, ortho, offsets, partners):
+def list_owners(offsets, partners):
+    """For each bubble j, the rows i whose list holds j (CSR: ``rows[start[j]:start[j + 1]]``, ascending).
+
+    The transpose of the non-redundant list, O(list) to build: with it a
+    vanished bubble's larger partners are found in O(contacts) instead of a
+    scan of every list entry.
+    """
+    n = offsets.shape[0] - 1
+    start = np.zeros(n + 1, dtype=np.int64)
+    for p in range(offsets[n]):
+        start[partners[p] + 1] += 1
+    for j in range(n):
+        start[j + 1] += start[j]
+    fill = start[:-1].copy()
+    rows = np.empty(offsets[n], dtype=partners.dtype)
+    for i in range(n):
+        for p in range(offsets[i], offsets[i + 1]):
+            j = partners[p]
+            rows[fill[j]] = i
+            fill[j] += 1
+    return start, rows
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _add_if_touching(i, k, vol, pos, radii_before, H, Hinv, ortho, found, m):
+    if vol[i] > 0.0 and _touching(k, i, pos, radii_before, H, Hinv, ortho):
+        if m == found.shape[0]:
+            grown = np.empty(2 * m, dtype=np.int64)
+            grown[:m] = found[:m]
+            found = grown
+        found[m] = i
+        m += 1
+    return found, m
+
+
+@njit(cache=True, nogil=True)
+def _listed_contacts(k, vol, pos, radii_before, H, Hinv, ortho, offsets, partners, owner_start, owner_rows):
     """Live bubbles touching k at (pos, radii_before), found through the list, in ascending index order.
 
     The list is non-redundant, owned by the larger bubble: k's own row holds
-    its smaller partners; the larger ones hold k in theirs, found by one scan
-    of the partner array (owner row by bisection of ``offsets``).
+    its smaller partners; the larger ones hold k in theirs, looked up in the
+    transpose (:func:`list_owners`) when given (``owner_start`` of length
+    N + 1), else found by one scan of the partner array.
     """
     found = np.empty(32, dtype=np.int64)
     m = 0
-    n_pairs = offsets[offsets.shape[0] - 1]
-    for p in range(n_pairs):
-        j = partners[p]
-        if j == k:
-            i = np.searchsorted(offsets, p, side="right") - 1
-        elif offsets[k] <= p < offsets[k + 1]:
-            i = j
-        else:
-            continue
-        if vol[i] > 0.0 and _touching(k, i, pos, radii_before, H, Hinv, ortho):
-            if m == found.shape[0]:
-                grown = np.empty(2 * m, dtype=np.int64)
-                grown[:m] = found[:m]
-                found = grown
-            found[m] = i
-            m += 1
+    for p in range(offsets[k], offsets[k + 1]):
+        found, m = _add_if_touching(partners[p], k, vol, pos, radii_before, H, Hinv, ortho, found, m)
+    if owner_start.shape[0] == offsets.shape[0]:
+        for q in range(owner_start[k], owner_start[k + 1]):
+            found, m = _add_if_touching(owner_rows[q], k, vol, pos, radii_before, H, Hinv, ortho, found, m)
+    else:
+        for p in range(offsets[offsets.shape[0] - 1]):
+            if partners[p] == k:
+                i = np.searchsorted(offsets, p, side="right") - 1
+                found, m = _add_if_touching(i, k, vol, pos, radii_before, H, Hinv, ortho, found, m)
     return np.sort(found[:m])
 
 
@@ -202,8 +233,8 @@ def _radius(v, dim):
 
 @njit(cache=True, nogil=True)
 def remove_vanished_listed(
-    vol, pos, radii_before, radii, inv_a, dim, H, Hinv, ortho, offsets, partners, ref_pos, ref_rad, r_buffer,
-    e_max, removed, rem_info, n_removed, t, step,
+    vol, pos, radii_before, radii, inv_a, dim, H, Hinv, ortho, offsets, partners, owner_start, owner_rows,
+    ref_pos, ref_rad, r_buffer, e_max, removed, rem_info, n_removed, t, step,
 ):  # fmt: skip
     """:func:`remove_vanished` with the contacts found through the Verlet list; records each removal.
 
@@ -214,7 +245,8 @@ def remove_vanished_listed(
     e_k + max_i e_i <= r_buffer, e_i = |r_i - r_i^ref| + (a_i^before - a_i^ref)
     (the buffer criterion of :mod:`ase_foam.neighbors` at this state);
     ``e_max`` is that maximum (NaN: computed here); where it fails every
-    bubble is searched.
+    bubble is searched. ``owner_start``, ``owner_rows``: the list's transpose
+    (:func:`list_owners`), or empty arrays to scan the list instead.
 
     A rattler's residual is shared by every live bubble, which scales all
     volumes by 1 + r/S (S the live volume). The rattlers of one call (in the
@@ -243,7 +275,9 @@ def remove_vanished_listed(
         residual = vol[k]
         vol[k] = 0.0
         if _buffer_excursion(k, pos, radii_before, ref_pos, ref_rad) + e_max <= r_buffer[0]:
-            touching = _listed_contacts(k, vol, pos, radii_before, H, Hinv, ortho, offsets, partners)
+            touching = _listed_contacts(
+                k, vol, pos, radii_before, H, Hinv, ortho, offsets, partners, owner_start, owner_rows
+            )
             share = 0.0
             for i in touching:
                 share += vol[i]

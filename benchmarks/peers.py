@@ -517,6 +517,7 @@ def main() -> None:
             keep.extend(euler_rows(relaxed_state(n), kernel))
         payload["rows"] = keep
         payload["euler_command"] = " ".join(sys.argv)
+        payload["euler_commit"] = machine().get("commit")
         if args.million:
             payload["million"] = million()
             print(f"  N = 1e6 Euler step (ripening on): {payload['million']}", flush=True)

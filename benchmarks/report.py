@@ -486,7 +486,8 @@ def history_table(d) -> list[str]:
         "| commit | state of the code | N = 1e4 | N = 1e5 | N = 1e6 (against N = 1e4) |",
         "|---|---|---|---|---|",
     ]
-    now = {"commit": d["machine"].get("commit", "?"), "what": "now", "rows": d["rows"], "million": d.get("million")}
+    commit = d.get("euler_commit") or d["machine"].get("commit", "?")
+    now = {"commit": commit, "what": "now", "rows": d["rows"], "million": d.get("million")}
     for h in [*hist, now]:
         rows = {(r["n"], r["code"]): r for r in h["rows"]}
         cells = [
@@ -549,7 +550,12 @@ def peers_section(lines):
         "list reused (for the Euler rows: per bubble-step), and in brackets the time relative to ase_foam's "
         "kernel in the same rounds (> 1: slower than ours). The N = 1e5 state is relaxed to max |F| = 1e-3 "
         "only (a full relaxation costs more than the benchmark)."
-        + (f" The Euler rows: `python {d['euler_command'].strip()}`." if d.get("euler_command") else ""),
+        + (
+            f" The Euler rows (and N = 1e6): `python {d['euler_command'].strip()}` at commit "
+            f"{d.get('euler_commit', '?')}."
+            if d.get("euler_command")
+            else ""
+        ),
         "",
         "| code | " + " | ".join(f"N = {n:,}" for n in sizes) + " | forces vs ours (max dF / max F) |",
         "|---|" + "---|" * len(sizes) + "---|",

@@ -9,7 +9,7 @@ from ase_foam.dynamics import RipeningDynamics
 from ase_foam.geometry import box_of, sphere_volume
 from ase_foam.neighbors import VerletList
 from ase_foam.protocols import relaxed_foam
-from ase_foam.ripening import radii_from_volumes, remove_vanished, remove_vanished_listed
+from ase_foam.ripening import list_owners, radii_from_volumes, remove_vanished, remove_vanished_listed
 
 
 @pytest.fixture(scope="module")
@@ -43,10 +43,20 @@ def _remove_both(box, pos, radii, vol, nl, dim=3):
     info = np.zeros((16, 3))
     nb = remove_vanished(brute, pos, radii, box.H, box.Hinv, box.ortho, rec_b, 0)
     a, inv = radii.copy(), 1.0 / radii
-    args = (nl.offsets, nl.partners, nl.ref_positions, nl.ref_radii, nl._r_buffer, np.nan)
+    owners = list_owners(nl.offsets, nl.partners)
+    args = (nl.offsets, nl.partners, *owners, nl.ref_positions, nl.ref_radii, nl._r_buffer, np.nan)
     nlst, d_radii, everyone = remove_vanished_listed(
         listed, pos, radii, a, inv, dim, box.H, box.Hinv, box.ortho, *args, rec_l, info, 0, 2.5, 7
     )
+    # the scan of the list instead of its transpose finds the same contacts
+    scanned = vol.copy()
+    no_owners = (np.empty(0, dtype=np.int64), nl.partners[:0])
+    args = (nl.offsets, nl.partners, *no_owners, nl.ref_positions, nl.ref_radii, nl._r_buffer, np.nan)
+    remove_vanished_listed(
+        scanned, pos, radii, radii.copy(), 1.0 / radii, dim, box.H, box.Hinv, box.ortho, *args,
+        np.zeros(16, dtype=np.int64), np.zeros((16, 3)), 0, 2.5, 7,
+    )  # fmt: skip
+    assert np.array_equal(scanned, listed)
     if not everyone:  # the radii of the volumes that changed, and their sum, follow
         hit = (listed > 0) & (listed != vol)
         full = np.empty_like(radii)
@@ -133,3 +143,12 @@ def test_too_few_bubbles_stops_in_the_loop(foam2d):
     a, dyn = _run(foam2d, "euler", 3.0, observe=False, min_bubbles=n - 2)
     assert dyn.stop_reason == "too_few" and dyn.terminated
     assert len(a) < n - 2 and len(dyn.removals) >= 3
+
+
+def test_list_owners_is_the_transpose_of_the_list():
+    box, pos, radii, vol, nl, gone = _vanishing_state(3, seed=6)
+    start, rows = list_owners(nl.offsets, nl.partners)
+    i, j = nl.pairs()
+    expected = sorted(zip(j.tolist(), i.tolist(), strict=True))
+    got = [(k, int(r)) for k in range(len(radii)) for r in rows[start[k] : start[k + 1]]]
+    assert got == expected  # every (partner, owner) once, owners ascending
