@@ -512,7 +512,8 @@ def threads_row(d) -> str:
     ok = all(r["speedup"] >= 1.7 for r in th["rows"])
     return (
         f"| 5. 2 threads at least 1.7x at N >= 1e5 | N = {th['n']:,} ({th['blocks']} blocks), bit-identical "
-        f"results on any thread count: {'; '.join(parts)} (`python {th_cmd(d)}`) | {yes(ok)} |"
+        f"results on any thread count: {'; '.join(parts)} (`python {th_cmd(d)}` at commit "
+        f"{d.get('threads_commit', '?')}) | {yes(ok)} |"
     )
 
 
