@@ -57,7 +57,7 @@ import numpy as np
 from numba import njit, prange
 
 from . import kernels
-from .neighbors import max_image_contacts, max_pair_excursion, rebuild, refresh
+from .neighbors import max_image_contacts, rebuild, refresh
 from .ripening import apply_rate_law, list_owners, radii_from_volumes, remove_vanished_listed
 
 EULER, HEUN, RK4, BS23, ROS1, ROS2 = 0, 1, 2, 3, 4, 5
@@ -569,6 +569,97 @@ def _merge_blocks(part):
     return dot, dn2, dp2, k2, max_d2, sum_a, live, top1, top2, e1, e2, eb_max, vanished
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _radii_rows(i0, i1, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, out):
+    """Rows i0 .. i1-1 of :func:`_radii_refresh`: out = (sum of live a, live count, top two a, top two excursions, NaN)."""
+    c3 = 3.0 / (4.0 * math.pi)
+    total = 0.0
+    live = 0
+    top1 = 0.0
+    top2 = 0.0
+    e1 = -np.inf
+    e2 = -np.inf
+    nan = 0.0
+    for i in range(i0, i1):
+        if from_volumes:
+            v = vol[i]
+            if v > 0.0:
+                a = np.cbrt(v * c3) if dim == 3 else math.sqrt(v / math.pi)
+                total += a
+                live += 1
+            else:
+                a = 0.0
+            radii[i] = a
+        else:
+            a = radii[i]
+        inv_a[i] = 1.0 / a if a > 0.0 else 0.0
+        if a > top1:
+            top2 = top1
+            top1 = a
+        elif a > top2:
+            top2 = a
+        dx = pos[i, 0] - ref_pos[i, 0]
+        dy = pos[i, 1] - ref_pos[i, 1]
+        dz = pos[i, 2] - ref_pos[i, 2]
+        e = math.sqrt(dx * dx + dy * dy + dz * dz) + (a - ref_rad[i])
+        if e != e:
+            nan = 1.0
+        if e > e1:
+            e2 = e1
+            e1 = e
+        elif e > e2:
+            e2 = e
+    out[0] = total
+    out[1] = live
+    out[2] = top1
+    out[3] = top2
+    out[4] = e1
+    out[5] = e2
+    out[6] = nan
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _radii_blocks(nblocks, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, part):
+    n = pos.shape[0]
+    for b in prange(nblocks):
+        _radii_rows(
+            (n * b) // nblocks, (n * (b + 1)) // nblocks, vol, radii, inv_a, pos, ref_pos, ref_rad, dim,
+            from_volumes, part[b],
+        )  # fmt: skip
+
+
+@njit(cache=True, nogil=True)
+def _radii_refresh(vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, part):
+    """Radii from volumes (if ``from_volumes``), 1/a, <a> of the live bubbles, the top two radii and the
+    Verlet-buffer excursion, in one pass over the blocks of :func:`ase_foam.kernels.n_blocks`.
+
+    One block: the same values as :func:`ase_foam.ripening.radii_from_volumes`,
+    :func:`ase_foam.kernels.inverse_radii` and
+    :func:`ase_foam.neighbors.max_pair_excursion` in turn. Returns (<a>, top1, top2, excursion).
+    """
+    nblocks = part.shape[0]
+    if nblocks == 1:
+        _radii_rows(0, pos.shape[0], vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, part[0])
+    else:
+        _radii_blocks(nblocks, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, part)
+    total = 0.0
+    live = 0
+    top1 = top2 = 0.0
+    e1 = e2 = -np.inf
+    nan = False
+    for b in range(nblocks):
+        total += part[b, 0]
+        live += int(part[b, 1])
+        top1, top2 = _top2(top1, top2, part[b, 2])
+        top1, top2 = _top2(top1, top2, part[b, 3])
+        e1, e2 = _top2(e1, e2, part[b, 4])
+        e1, e2 = _top2(e1, e2, part[b, 5])
+        nan = nan or part[b, 6] > 0.0
+    mean = total / live if live > 0 else 0.0
+    excursion = np.inf if nan else e1 + e2
+    return mean, top1, top2, excursion
+
+
 @njit(cache=True, nogil=True)
 def _euler_loop(
     pos,
@@ -617,16 +708,14 @@ def _euler_loop(
     steps = 0
     stop = RUNNING
     n_removed = 0
-    if ripen:
-        # radii and <a> from the volumes at every entry: the caller may have
-        # changed volumes (a removal redistributes them) since the last call
-        mean_a, _, _ = radii_from_volumes(vol, radii, dim)
-        fs[F_MEANA] = mean_a
-    inv_a = np.empty(n)
-    kernels.inverse_radii(radii, inv_a)
-    excursion = max_pair_excursion(pos, radii, ref_pos, ref_rad)
     nblocks = kernels.n_blocks(n)  # the force loops' blocks: results do not depend on the thread count
     part = np.zeros((nblocks, N_PART))
+    inv_a = np.empty(n)
+    # radii and <a> from the volumes at every entry (the caller may have changed volumes), 1/a
+    # and the list's excursion: the same pass, in the same blocks, as after a removal below
+    mean_a, _, _, excursion = _radii_refresh(vol, radii, inv_a, pos, ref_pos, ref_rad, dim, ripen, part)
+    if ripen:
+        fs[F_MEANA] = mean_a
     owner_start = np.empty(0, dtype=np.int64)  # the list's transpose, built at the first removal after a build
     owner_rows = np.empty(0, dtype=partners.dtype)
     owners_of_build = -1
@@ -683,10 +772,10 @@ def _euler_loop(
                 ref_pos, ref_rad, r_buffer, eb_max, removed, rem_info, n_removed, fs[F_T], steps,
             )  # fmt: skip
             if everyone:
-                mean_a, top1, top2 = radii_from_volumes(vol, radii, dim)
+                mean_a, top1, top2, excursion = _radii_refresh(
+                    vol, radii, inv_a, pos, ref_pos, ref_rad, dim, True, part
+                )
                 fs[F_MEANA] = mean_a
-                kernels.inverse_radii(radii, inv_a)
-                excursion = max_pair_excursion(pos, radii, ref_pos, ref_rad)
             elif live > 0:
                 # the contacts shrank (the residual is negative): top1, top2 and the excursion
                 # stay upper bounds; <a> follows the radius changes
