@@ -57,8 +57,8 @@ import numpy as np
 from numba import njit, prange
 
 from . import kernels
-from .neighbors import max_image_contacts, rebuild, refresh
-from .ripening import apply_rate_law, list_owners, radii_from_volumes, remove_vanished_listed
+from .neighbors import max_image_contacts, rebuild, refresh, top_two
+from .ripening import apply_rate_law, list_owners, radii_from_volumes, radius_of_volume, remove_vanished_listed
 
 EULER, HEUN, RK4, BS23, ROS1, ROS2 = 0, 1, 2, 3, 4, 5
 METHODS = {"euler": EULER, "heun": HEUN, "rk4": RK4, "bs23": BS23, "ros1": ROS1, "ros2": ROS2}
@@ -436,7 +436,6 @@ def _euler_bubbles(
     <a>'s sum and count, the top two radii and the top two Verlet-buffer
     excursions of the new state, so no other O(N) sweep is needed.
     """
-    c3 = 3.0 / (4.0 * math.pi)
     dot = 0.0
     dn2 = 0.0
     dp2 = 0.0
@@ -477,7 +476,7 @@ def _euler_bubbles(
             v = vol[i] + h * dv
             vol[i] = v
             if v > 0.0:
-                a = np.cbrt(v * c3) if dim == 3 else math.sqrt(v / math.pi)
+                a = radius_of_volume(v, dim)
                 inv_a[i] = 1.0 / a
             else:
                 a = 0.0
@@ -487,11 +486,7 @@ def _euler_bubbles(
         if a > 0.0:
             sum_a += a
             live += 1
-        if a > top1:
-            top2 = top1
-            top1 = a
-        elif a > top2:
-            top2 = a
+        top1, top2 = top_two(top1, top2, a)
         ex = pos[i, 0] - ref_pos[i, 0]
         ey = pos[i, 1] - ref_pos[i, 1]
         ez = pos[i, 2] - ref_pos[i, 2]
@@ -499,11 +494,7 @@ def _euler_bubbles(
         eb = e + (rad_before[i] - a)  # the same with the radius before the step: the removal's contact test
         if eb > eb_max:
             eb_max = eb
-        if e > e1:
-            e2 = e1
-            e1 = e
-        elif e > e2:
-            e2 = e
+        e1, e2 = top_two(e1, e2, e)
     out[R_DOT] = dot
     out[R_DN2] = dn2
     out[R_DP2] = dp2
@@ -533,15 +524,6 @@ def _euler_bubbles_blocks(
         )  # fmt: skip
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _top2(t1, t2, v):
-    if v > t1:
-        return v, t1
-    if v > t2:
-        return t1, v
-    return t1, t2
-
-
 @njit(cache=True, nogil=True)
 def _merge_blocks(part):
     """The whole pass's diagnostics from the blocks', summed in block order (one block: its own values)."""
@@ -560,10 +542,10 @@ def _merge_blocks(part):
         live += int(part[b, R_LIVE])
         if part[b, R_MAXD2] > max_d2 or part[b, R_MAXD2] != part[b, R_MAXD2]:
             max_d2 = part[b, R_MAXD2]
-        top1, top2 = _top2(top1, top2, part[b, R_TOP1])
-        top1, top2 = _top2(top1, top2, part[b, R_TOP2])
-        e1, e2 = _top2(e1, e2, part[b, R_E1])
-        e1, e2 = _top2(e1, e2, part[b, R_E2])
+        top1, top2 = top_two(top1, top2, part[b, R_TOP1])
+        top1, top2 = top_two(top1, top2, part[b, R_TOP2])
+        e1, e2 = top_two(e1, e2, part[b, R_E1])
+        e1, e2 = top_two(e1, e2, part[b, R_E2])
         eb_max = max(eb_max, part[b, R_EB])
         vanished = vanished or part[b, R_VANISHED] > 0.0
     return dot, dn2, dp2, k2, max_d2, sum_a, live, top1, top2, e1, e2, eb_max, vanished
@@ -572,7 +554,6 @@ def _merge_blocks(part):
 @njit(cache=True, nogil=True, inline="always")
 def _radii_rows(i0, i1, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, out):
     """Rows i0 .. i1-1 of :func:`_radii_refresh`: out = (sum of live a, live count, top two a, top two excursions, NaN)."""
-    c3 = 3.0 / (4.0 * math.pi)
     total = 0.0
     live = 0
     top1 = 0.0
@@ -584,7 +565,7 @@ def _radii_rows(i0, i1, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volu
         if from_volumes:
             v = vol[i]
             if v > 0.0:
-                a = np.cbrt(v * c3) if dim == 3 else math.sqrt(v / math.pi)
+                a = radius_of_volume(v, dim)
                 total += a
                 live += 1
             else:
@@ -593,22 +574,14 @@ def _radii_rows(i0, i1, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volu
         else:
             a = radii[i]
         inv_a[i] = 1.0 / a if a > 0.0 else 0.0
-        if a > top1:
-            top2 = top1
-            top1 = a
-        elif a > top2:
-            top2 = a
+        top1, top2 = top_two(top1, top2, a)
         dx = pos[i, 0] - ref_pos[i, 0]
         dy = pos[i, 1] - ref_pos[i, 1]
         dz = pos[i, 2] - ref_pos[i, 2]
         e = math.sqrt(dx * dx + dy * dy + dz * dz) + (a - ref_rad[i])
         if e != e:
             nan = 1.0
-        if e > e1:
-            e2 = e1
-            e1 = e
-        elif e > e2:
-            e2 = e
+        e1, e2 = top_two(e1, e2, e)
     out[0] = total
     out[1] = live
     out[2] = top1
@@ -650,10 +623,10 @@ def _radii_refresh(vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, 
     for b in range(nblocks):
         total += part[b, 0]
         live += int(part[b, 1])
-        top1, top2 = _top2(top1, top2, part[b, 2])
-        top1, top2 = _top2(top1, top2, part[b, 3])
-        e1, e2 = _top2(e1, e2, part[b, 4])
-        e1, e2 = _top2(e1, e2, part[b, 5])
+        top1, top2 = top_two(top1, top2, part[b, 2])
+        top1, top2 = top_two(top1, top2, part[b, 3])
+        e1, e2 = top_two(e1, e2, part[b, 4])
+        e1, e2 = top_two(e1, e2, part[b, 5])
         nan = nan or part[b, 6] > 0.0
     mean = total / live if live > 0 else 0.0
     excursion = np.inf if nan else e1 + e2

@@ -189,18 +189,25 @@ def energy_forces_blocks(pos, radii, H, Hinv, ortho, offsets, partners, eps, for
         energies[b] = e
         coincident[b] = c
         spilled[b] = end
+    energy = _join_blocks(offsets, bounds, energies, spilled, sj, sf, forces, forces[:0, 0])
+    if coincident.sum():  # rare: find the pair for the caller's error message
+        _find_coincident(pos, radii, H, Hinv, ortho, offsets, partners, status)
+    return energy
+
+
+@njit(cache=True, nogil=True)
+def _join_blocks(offsets, bounds, energies, spilled, sj, sf, forces, flux):
+    """The blocks' energies summed and their spilled forces (and fluxes, if ``sf`` has a 4th column) added, in block order."""
     energy = 0.0
-    n_coincident = 0
-    for b in range(nblocks):
+    for b in range(energies.shape[0]):
         energy += energies[b]
-        n_coincident += coincident[b]
         for p in range(offsets[bounds[b]], spilled[b]):
             j = sj[p]
             forces[j, 0] -= sf[p, 0]
             forces[j, 1] -= sf[p, 1]
             forces[j, 2] -= sf[p, 2]
-    if n_coincident:  # rare: find the pair for the caller's error message
-        _find_coincident(pos, radii, H, Hinv, ortho, offsets, partners, status)
+            if sf.shape[1] > 3:
+                flux[j] -= sf[p, 3]
     return energy
 
 
@@ -500,18 +507,8 @@ def forces_flux_blocks(
         energies[b] = e
         coincident[b] = c
         spilled[b] = end
-    energy = 0.0
-    n_coincident = 0
-    for b in range(nblocks):
-        energy += energies[b]
-        n_coincident += coincident[b]
-        for p in range(offsets[bounds[b]], spilled[b]):
-            j = sj[p]
-            forces[j, 0] -= sf[p, 0]
-            forces[j, 1] -= sf[p, 1]
-            forces[j, 2] -= sf[p, 2]
-            flux[j] -= sf[p, 3]
-    if n_coincident:
+    energy = _join_blocks(offsets, bounds, energies, spilled, sj, sf, forces, flux)
+    if coincident.sum():
         _find_coincident(pos, radii, H, Hinv, ortho, offsets, partners, status)
     return energy
 

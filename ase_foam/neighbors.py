@@ -399,6 +399,16 @@ def same_array(a: np.ndarray, b: np.ndarray) -> bool:
     return bool(_equal_values(a.reshape(-1), b.reshape(-1)))  # no temporaries (tobytes copies both)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def top_two(t1, t2, v):
+    """The two largest of (t1 >= t2, v): the running top two of a loop."""
+    if v > t1:
+        return v, t1
+    if v > t2:
+        return t1, v
+    return t1, t2
+
+
 @njit(cache=True, nogil=True)
 def max_pair_excursion(pos, radii, ref_pos, ref_radii):
     """Sum of the two largest ``|r_i - r_i^ref| + (a_i - a_i^ref)``.
@@ -414,11 +424,7 @@ def max_pair_excursion(pos, radii, ref_pos, ref_radii):
         v = math.sqrt(dx * dx + dy * dy + dz * dz) + (radii[i] - ref_radii[i])
         if v != v:
             return np.inf  # NaN state: force a rebuild; callers check finiteness
-        if v > top1:
-            top2 = top1
-            top1 = v
-        elif v > top2:
-            top2 = v
+        top1, top2 = top_two(top1, top2, v)
     return top1 + top2
 
 

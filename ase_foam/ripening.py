@@ -37,7 +37,13 @@ import math
 import numpy as np
 from numba import njit
 
-from .neighbors import min_image
+from .neighbors import min_image, top_two
+
+
+@njit(cache=True, nogil=True, inline="always")
+def radius_of_volume(v, dim):
+    """a = (3V/4pi)^(1/3) in 3D, sqrt(V/pi) in 2D (V > 0)."""
+    return np.cbrt(v * (3.0 / (4.0 * math.pi))) if dim == 3 else math.sqrt(v / math.pi)
 
 
 @njit(cache=True, nogil=True)
@@ -51,21 +57,16 @@ def radii_from_volumes(vol, radii, dim):
     live = 0
     top1 = 0.0
     top2 = 0.0
-    c3 = 3.0 / (4.0 * math.pi)
     for i in range(n):
         v = vol[i]
         if v > 0.0:
-            a = np.cbrt(v * c3) if dim == 3 else math.sqrt(v / math.pi)
+            a = radius_of_volume(v, dim)
             total += a
             live += 1
         else:
             a = 0.0
         radii[i] = a
-        if a > top1:
-            top2 = top1
-            top1 = a
-        elif a > top2:
-            top2 = a
+        top1, top2 = top_two(top1, top2, a)
     mean = total / live if live > 0 else 0.0
     return mean, top1, top2
 
@@ -226,11 +227,6 @@ def _listed_contacts(k, vol, pos, radii_before, H, Hinv, ortho, offsets, partner
     return np.sort(found[:m])
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _radius(v, dim):
-    return np.cbrt(v * (3.0 / (4.0 * math.pi))) if dim == 3 else math.sqrt(v / math.pi)
-
-
 @njit(cache=True, nogil=True)
 def remove_vanished_listed(
     vol, pos, radii_before, radii, inv_a, dim, H, Hinv, ortho, offsets, partners, owner_start, owner_rows,
@@ -284,7 +280,7 @@ def remove_vanished_listed(
             if share > 0.0:
                 for i in touching:
                     vol[i] += residual * vol[i] / share
-                    a = _radius(vol[i], dim) if vol[i] > 0.0 else 0.0
+                    a = radius_of_volume(vol[i], dim) if vol[i] > 0.0 else 0.0
                     d_radii += a - radii[i]
                     radii[i] = a
                     if inv_a.shape[0] == n:

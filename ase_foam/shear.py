@@ -69,7 +69,7 @@ from numba import njit
 
 from .geometry import Box, FoamInputError, make_box
 from .integrators import forces_and_rates, stage_state
-from .neighbors import max_image_contacts, rebuild
+from .neighbors import max_image_contacts, rebuild, top_two
 from .quasistatic import QuasistaticRipening
 from .ripening import radii_from_volumes, remove_vanished
 
@@ -289,11 +289,7 @@ def _sheared_rhs(
         e = math.sqrt(ex * ex + ey * ey + ez * ez) + (radii[i] - ref_rad[i])
         if not (e == e):
             e = np.inf
-        if e > e1:
-            e2 = e1
-            e1 = e
-        elif e > e2:
-            e2 = e
+        e1, e2 = top_two(e1, e2, e)
     if n < 2:
         e2 = 0.0
     if e1 + e2 + abs(dg) * (sst[S_SMAX] + r_buffer[0]) > r_buffer[0]:
@@ -413,12 +409,7 @@ def sheared_advance(
             top1 = 0.0
             top2 = 0.0
             for i in range(n):
-                a = radii[i]
-                if a > top1:
-                    top2 = top1
-                    top1 = a
-                elif a > top2:
-                    top2 = a
+                top1, top2 = top_two(top1, top2, radii[i])
         half = _half_min_height(Hinv, dim)
         if top1 + top2 >= half and max_image_contacts(pos, radii, H, Hinv, False, dim, half, top1) >= 2:
             stop = _SPANNING
