@@ -27,7 +27,7 @@ from .geometry import (
     get_radii,
     make_box,
 )
-from .neighbors import VerletList, put_rows, same_array, take_rows
+from .neighbors import _MOVED_FIELDS, VerletList, moved_positions, put_rows, same_array, take_rows
 from .threads import check_threads, using_threads
 
 
@@ -105,6 +105,28 @@ def _unsorted(order: np.ndarray, values: np.ndarray) -> np.ndarray:
     return out
 
 
+@dataclass
+class _PositionsCall:
+    """What a call in which only positions moved needs, left by the last full calculation.
+
+    ``radii``, ``nl`` and ``work`` are in the kernels' row order, ``order``
+    maps a row to the user's index (empty: the same order), ``work`` holds the
+    kernels' positions (empty: they read the calculator's copy ``snap``).
+    """
+
+    snap: Atoms
+    box: Box
+    radii: np.ndarray
+    nl: VerletList
+    order: np.ndarray
+    work: np.ndarray
+    z_tol: float
+
+
+# the properties of one energy + forces pass, which a call that moved positions only computes directly
+_PASS_PROPERTIES = frozenset(("energy", "free_energy", "forces"))
+
+
 def raise_if_coincident(status: np.ndarray, positions: np.ndarray) -> None:
     if status[0] >= 0:
         i, j = int(status[0]), int(status[1])
@@ -180,6 +202,9 @@ class BubbleCalculator(Calculator):
         self._zorder: np.ndarray | None = None  # internal -> user index while scattered input is sorted
         self._nl_z = VerletList(self.parameters["skin"], self.parameters["cell_size"])  # its list, in Z-order
         self._scattered = False
+        self._moved: _PositionsCall | None = None  # set by a full calculation that a positions-only call can follow
+        self._moved_res = np.empty(_MOVED_FIELDS)
+        self._moved_status = np.empty(2, dtype=np.int64)
         self.n_kernel_calls = 0
 
     def _check_parameters(self) -> None:
@@ -318,6 +343,7 @@ class BubbleCalculator(Calculator):
 
     def reset(self):
         self._spare = self.atoms  # kept for reuse by _snapshot
+        self._moved = None
         Calculator.reset(self)
 
     def get_property(self, name, atoms=None, allow_calculation=True):
@@ -329,6 +355,10 @@ class BubbleCalculator(Calculator):
         """
         if name not in self.implemented_properties:
             raise PropertyNotImplementedError(f"{name} property not implemented")
+        if atoms is not None and allow_calculation and name in _PASS_PROPERTIES and self._moved is not None:
+            result = self._positions_call(name, atoms)
+            if result is not None:
+                return result
         if atoms is None:
             atoms = self.atoms
             system_changes = []
@@ -355,11 +385,121 @@ class BubbleCalculator(Calculator):
             result = result.copy()
         return result
 
+    def _positions_call(self, name: str, atoms: Atoms):
+        """``get_property`` when at most the positions moved since the last calculation, in one pass.
+
+        The general path compares positions, numbers, radii, cell and pbc with
+        the calculator's copy, refills the copy, checks the positions and the
+        Verlet buffer: five passes over the arrays and a dozen Python calls,
+        more than the pair loop at N = 1e3. Here one numba pass
+        (:func:`ase_foam.neighbors.moved_positions`) does all of them, and
+        the kernel follows. Returns None, having changed nothing, where the
+        call is not of this kind (other arrays, cell or pbc changed, ...); any
+        doubt after the pass (a non-finite or off-plane position, a rebuild of
+        a sorted list) goes down the general path with the copy refilled.
+        The results are the general path's, bit for bit.
+        """
+        fast = self._moved
+        snap = self.atoms
+        new = atoms.arrays["positions"]
+        r_new = atoms.arrays.get(RADII)
+        if (
+            snap is not fast.snap
+            or atoms is snap
+            or atoms.constraints
+            or atoms.arrays.keys() != snap.arrays.keys()
+            or new.shape != snap.positions.shape
+            or new.dtype != np.float64
+            or not new.flags.c_contiguous
+            or r_new is None
+            or r_new.dtype != np.float64
+            or r_new.shape != fast.radii.shape
+            or atoms.numbers.dtype != snap.numbers.dtype
+            or atoms.cell.array.tobytes() != snap.cell.array.tobytes()
+            or atoms.pbc.tobytes() != snap.pbc.tobytes()
+        ):
+            return None
+        threads = self.parameters.get("threads")
+        if threads is None:
+            result = self._moved_pass(name, atoms, fast, snap, new, r_new)
+        else:
+            with using_threads(threads):
+                result = self._moved_pass(name, atoms, fast, snap, new, r_new)
+        if result is None:
+            return None
+        return result.copy() if isinstance(result, np.ndarray) else result
+
+    def _moved_pass(self, name, atoms, fast, snap, new, r_new):
+        res = self._moved_res
+        nl = fast.nl
+        moved_positions(
+            new,
+            snap.positions,
+            fast.work,
+            fast.order,
+            fast.radii,
+            nl.ref_positions,
+            nl.ref_radii,
+            fast.box.dim,
+            r_new,
+            snap.arrays[RADII],
+            atoms.numbers,
+            snap.numbers,
+            res,
+        )
+        if res[6]:  # radii or numbers changed: the general path (its check_state sees them)
+            return None
+        snap.info = dict(atoms.info)
+        if not res[0] and name in self.results:
+            return self.results[name]
+        self.results = {}
+        rebuild = res[4] + res[5] > nl.r_buffer
+        if res[1] or (fast.box.dim == 2 and res[3] - res[2] > fast.z_tol) or (rebuild and len(fast.order)):
+            # the general path with the copy as refilled: its checks name the problem, its sort is made afresh
+            self._moved = None
+            self._snapped = True
+            try:
+                self.calculate(atoms, [name], ["positions"])
+            finally:
+                self._snapped = False
+            return self.results[name]
+        pos = fast.work if len(fast.work) else snap.positions
+        box = fast.box
+        if rebuild:
+            nl.build(pos, fast.radii, box)
+        n = len(fast.radii)
+        forces = np.empty((n, 3))  # the kernel sets every row
+        status = self._moved_status
+        status[0] = status[1] = -1
+        energy = kernels.energy_forces(
+            pos,
+            fast.radii,
+            box.H,
+            box.Hinv,
+            box.ortho,
+            nl.offsets,
+            nl.partners,
+            float(self.parameters["epsilon"]),
+            forces,
+            status,
+        )
+        self.n_kernel_calls += 1
+        if len(fast.order):
+            if status[0] >= 0:
+                status[:] = fast.order[status]
+            forces = _unsorted(fast.order, forces)
+        if status[0] >= 0:
+            self._moved = None
+            raise_if_coincident(status, snap.positions)
+        self.results = {"energy": energy, "free_energy": energy, "forces": forces}
+        return self.results[name]
+
     def calculate(self, atoms=None, properties=("energy",), system_changes=all_changes):
         with using_threads(self.parameters.get("threads")):
             self._calculate(atoms, properties, system_changes)
 
     def _calculate(self, atoms, properties, system_changes) -> None:
+        self._moved = None
         if atoms is not None and not (getattr(self, "_snapped", False) and self.atoms is not None):
             self.atoms = self._snapshot(atoms)
         st = self._state_for(system_changes)
@@ -428,6 +568,23 @@ class BubbleCalculator(Calculator):
             self.results["stress"] = -virial / st.box.measure
         if want_bubble:
             self.results["stresses"] = -bubble / st.box.measure
+        self._moved = self._positions_call_state(st, order, nl)
+
+    def _positions_call_state(self, st: FoamState, order, nl: VerletList) -> _PositionsCall | None:
+        """What :meth:`_positions_call` needs to follow this calculation, or None where it cannot."""
+        snap = self.atoms
+        two_images = self._validated[2]
+        if snap is None or two_images or st.n == 0 or snap.constraints:
+            return None
+        if snap.positions.dtype != np.float64 or not snap.positions.flags.c_contiguous:
+            return None
+        if order is None:
+            order = np.empty(0, dtype=np.int64)
+            work = np.empty((st.n, 3)) if st.box.dim == 2 else np.empty((0, 3))
+        else:
+            work = np.empty((st.n, 3))
+        z_tol = 1e-3 * float(np.mean(snap.arrays[RADII]))
+        return _PositionsCall(snap, st.box, st.radii, nl, order, work, z_tol)
 
     def _in_zorder(self, st: FoamState) -> tuple[FoamState, np.ndarray, VerletList]:
         """``st`` in the Z-order of the last list build, its list, and the order (refreshed at each rebuild)."""

@@ -428,6 +428,120 @@ def max_pair_excursion(pos, radii, ref_pos, ref_radii):
     return top1 + top2
 
 
+# what a block of moved_positions reports: [changed, not finite, z min, z max, top1, top2, others changed]
+_MOVED_FIELDS = 7
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _moved_rows(new, snap, work, order, radii, ref_pos, ref_rad, dim, r_new, r_old, z_new, z_old, k0, k1, res):
+    """:func:`moved_positions` over rows k0 .. k1-1, into ``res`` (see _MOVED_FIELDS).
+
+    Four plain loops rather than one: each vectorises or streams on its own,
+    and together they cost less than one fused loop (measured: ~3 against
+    5.4 ns per bubble at N = 1e4; chunks of rows kept in L1 across the loops
+    cost more still, 7.5 ns).
+    """
+    others = 0
+    for k in range(k0, k1):  # a change of radii or numbers sends the call down ASE's full path
+        others |= (r_new[k] != r_old[k]) | (z_new[k] != z_old[k])
+    a = new.reshape(-1)
+    b = snap.reshape(-1)
+    changed = 0
+    finite = 1
+    for k in range(3 * k0, 3 * k1):
+        x = a[k]
+        changed |= x != b[k]  # NaN is never equal to itself: a NaN state counts as moved
+        finite &= x - x == 0.0
+        b[k] = x
+    z_lo = np.inf
+    z_hi = -np.inf
+    rows = snap
+    if work.shape[0] > 0:  # the kernels' own copy: sorted rows, z = 0 in 2D (read from new: snap is being written)
+        rows = work
+        permuted = order.shape[0] > 0
+        for k in range(k0, k1):
+            u = order[k] if permuted else k
+            z = new[u, 2]
+            z_lo = min(z_lo, z)
+            z_hi = max(z_hi, z)
+            work[k, 0] = new[u, 0]
+            work[k, 1] = new[u, 1]
+            work[k, 2] = 0.0 if dim == 2 else z
+    top1 = -np.inf
+    top2 = -np.inf
+    for k in range(k0, k1):  # max_pair_excursion's sum, term by term
+        dx = rows[k, 0] - ref_pos[k, 0]
+        dy = rows[k, 1] - ref_pos[k, 1]
+        dz = rows[k, 2] - ref_pos[k, 2]
+        top1, top2 = top_two(top1, top2, math.sqrt(dx * dx + dy * dy + dz * dz) + (radii[k] - ref_rad[k]))
+    res[0] = changed
+    res[1] = 1 - finite
+    res[2] = z_lo
+    res[3] = z_hi
+    res[4] = top1
+    res[5] = top2
+    res[6] = others
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _moved_blocks(new, snap, work, order, radii, ref_pos, ref_rad, dim, r_new, r_old, z_new, z_old, nblocks, res):
+    n = snap.shape[0]
+    bounds = _block_bounds(n, nblocks)
+    per = np.empty((nblocks, _MOVED_FIELDS))
+    for b in prange(nblocks):
+        _moved_rows(
+            new,
+            snap,
+            work,
+            order,
+            radii,
+            ref_pos,
+            ref_rad,
+            dim,
+            r_new,
+            r_old,
+            z_new,
+            z_old,
+            bounds[b],
+            bounds[b + 1],
+            per[b],
+        )
+    res[:] = per[0]
+    for b in range(1, nblocks):  # every field merges exactly (or, first, min, max, top two)
+        res[0] = max(res[0], per[b, 0])
+        res[1] = max(res[1], per[b, 1])
+        res[2] = min(res[2], per[b, 2])
+        res[3] = max(res[3], per[b, 3])
+        res[4], res[5] = top_two(res[4], res[5], per[b, 4])
+        res[4], res[5] = top_two(res[4], res[5], per[b, 5])
+        res[6] = max(res[6], per[b, 6])
+
+
+@njit(cache=True, nogil=True)
+def moved_positions(new, snap, work, order, radii, ref_pos, ref_rad, dim, r_new, r_old, z_new, z_old, res):
+    """One pass for a calculator call in which the positions may have moved.
+
+    Copies the user's positions ``new`` into the calculator's copy ``snap``
+    (both in the user's order) and into ``work``, the kernels' input in their
+    row order ``order`` (``work`` empty: the kernels read ``snap``; ``order``
+    empty: the identity), with z = 0 in 2D. On the way it finds whether
+    anything moved, whether a position is not finite, the z range, and the
+    Verlet-list excursion of :func:`max_pair_excursion` (against ``ref_pos``,
+    ``ref_rad`` in row order, ``radii`` in row order), and whether the user's
+    radii ``r_new`` or numbers ``z_new`` differ from the copy's. The two
+    largest excursions are merged exactly, so the blocks (over the threads
+    numba is given from N = 2 * BLOCK_ROWS on) give one answer for any thread
+    count. ``res`` receives the fields of ``_MOVED_FIELDS``.
+    """
+    nblocks = n_blocks(snap.shape[0])
+    if nblocks > 1:
+        _moved_blocks(new, snap, work, order, radii, ref_pos, ref_rad, dim, r_new, r_old, z_new, z_old, nblocks, res)
+    else:
+        _moved_rows(
+            new, snap, work, order, radii, ref_pos, ref_rad, dim, r_new, r_old, z_new, z_old, 0, snap.shape[0], res
+        )
+
+
 @njit(cache=True, nogil=True)
 def rebuild(pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, partners):
     """Fresh build at the current state; updates ``ref_pos``, ``ref_rad``, ``r_buffer[0]`` in place.

@@ -400,3 +400,92 @@ def test_scattered_input_is_computed_in_z_order_and_answered_in_the_users():
     shuffled.positions[7] = shuffled.positions[11]
     with pytest.raises(CoincidentBubblesError, match=r"bubbles (7 and 11|11 and 7)"):
         shuffled.get_forces()
+
+
+class _GeneralPathOnly(BubbleCalculator):
+    """The calculator with its positions-only pass switched off: ASE's general path on every call."""
+
+    def _positions_call(self, name, atoms):
+        return None
+
+
+@pytest.mark.parametrize("dim, scattered", [(3, False), (2, False), (3, True)])
+def test_positions_only_calls_are_the_general_paths_bit_for_bit(dim, scattered, monkeypatch):
+    """The one-pass call (positions moved, nothing else) gives the general path's results and sees every change."""
+    from ase_foam import calculator as calc_mod
+    from ase_foam.geometry import FoamInputError
+
+    if scattered:  # sorted internally from a small N on, so that the test stays small
+        monkeypatch.setattr(calc_mod, "SORT_MIN_BUBBLES", 100)
+        monkeypatch.setattr(calc_mod, "SORT_SPREAD", 2.0)
+    atoms = random_foam(300, phi=0.85, dim=dim, seed=4)
+    if scattered:
+        atoms = atoms[np.random.default_rng(2).permutation(len(atoms))]
+    ref = atoms.copy()
+    atoms.calc = BubbleCalculator()
+    ref.calc = _GeneralPathOnly()
+    rng = np.random.default_rng(5)
+    passes = 0
+
+    def same(**check):
+        nonlocal passes
+        calls = atoms.calc.n_kernel_calls
+        took_pass = atoms.calc._moved is not None
+        f, e = atoms.get_forces(), atoms.get_potential_energy()
+        assert np.array_equal(f, ref.get_forces()) and e == ref.get_potential_energy()
+        assert atoms.calc._scattered == scattered
+        passes += took_pass and atoms.calc.n_kernel_calls == calls + 1
+        for name, want in check.items():
+            assert getattr(atoms.calc, name) == want
+
+    def move(step, in_place=True):
+        d = step * rng.standard_normal((len(atoms), 3))
+        if dim == 2:
+            d[:, 2] = 0.0
+        if in_place:
+            atoms.positions += d
+        else:
+            atoms.arrays["positions"] = atoms.positions + d  # a new array, as an optimiser may hand over
+        ref.positions = atoms.positions
+
+    same()
+    for step in (1e-4, 1e-3, 0.2, 1e-4):  # small moves reuse the list, 0.2 rebuilds it
+        move(step)
+        same()
+    move(1e-4, in_place=False)
+    same()
+    calls = atoms.calc.n_kernel_calls
+    assert np.array_equal(atoms.get_forces(), ref.get_forces()) and atoms.calc.n_kernel_calls == calls  # cached
+    k = int(np.argmax(np.abs(atoms.get_forces()).sum(axis=1)))  # a bubble in contact
+    before = atoms.get_forces()
+    atoms.arrays["radii"][k] *= 1.05  # in place: the pass sees it and hands the call to the general path
+    ref.arrays["radii"][k] *= 1.05
+    same()
+    assert not np.array_equal(atoms.get_forces(), before)
+    move(1e-4)
+    atoms.numbers[3] = 2
+    ref.numbers[3] = 2
+    same()
+    move(1e-4)
+    same()
+    assert passes >= 6  # the pass did answer the plain moves
+    atoms.positions[7, 0] = np.inf
+    with pytest.raises(FoamInputError, match="position of bubble 7"):
+        atoms.get_forces()
+    atoms.positions[7, 0] = ref.positions[7, 0]
+    same()
+    if dim == 2:
+        atoms.positions[4, 2] += 1.0
+        with pytest.raises(FoamInputError, match="off the plane"):
+            atoms.get_forces()
+        atoms.positions[4, 2] = ref.positions[4, 2]
+        same()
+    atoms.positions[21] = atoms.positions[20]
+    with pytest.raises(CoincidentBubblesError, match=r"bubbles (20 and 21|21 and 20)"):
+        atoms.get_forces()
+    atoms.positions[21] = ref.positions[21]
+    same()
+    atoms.set_cell(atoms.cell * 1.01, scale_atoms=True)  # a new cell: the general path
+    ref.set_cell(ref.cell * 1.01, scale_atoms=True)
+    same()
+    assert atoms.get_stress().shape == (6,) and np.array_equal(atoms.get_stress(), ref.get_stress())
