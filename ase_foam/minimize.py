@@ -52,9 +52,8 @@ from numba import njit
 from . import kernels
 from .calculator import BubbleCalculator, raise_if_coincident
 from .geometry import check_minimum_image
-from .neighbors import max_image_contacts, refresh
-from .optimize import COINCIDENT, CONVERGED, FIRE, MULTIPLE, NONFINITE, REASONS, RUNNING, STALLED, UNJAMMED
-from .optimize import _max_force_and_energy_floor as _max_force
+from .neighbors import max_image_contacts, n_blocks, refresh
+from .optimize import COINCIDENT, CONVERGED, FIRE, MULTIPLE, NONFINITE, REASONS, RUNNING, STALLED, UNJAMMED, _max_force
 
 MINIMIZERS = ("fire", "fire+cg")
 
@@ -151,7 +150,7 @@ def cg_steps(
     ftl = f_trial.reshape(-1)
     pl = pos.reshape(-1)
     while True:
-        if _max_force(forces, n) < fmax:
+        if _max_force(forces, n_blocks(n)) < fmax:
             stop = CONVERGED
             break
         if n > 0 and energy / n < energy_floor:

@@ -59,8 +59,9 @@ from numba import njit
 from . import kernels
 from .calculator import BubbleCalculator, raise_if_coincident
 from .geometry import check_minimum_image
-from .neighbors import max_image_contacts, refresh
+from .neighbors import max_image_contacts, n_blocks, rebuild, refresh
 from .threads import using_threads
+from .vectors import axpby_blocks, capped_step, dot_blocks, max_norm_blocks, move_blocks
 
 # stop codes of the numba loop
 RUNNING, CONVERGED, UNJAMMED, STALLED, NONFINITE, COINCIDENT, MULTIPLE = 0, 1, 2, 3, 4, 5, 6
@@ -94,13 +95,35 @@ FIRE_DEFAULTS = {
 
 
 @njit(cache=True, nogil=True)
-def _max_force_and_energy_floor(forces, n):
+def _max_force(forces, nblocks):
+    if nblocks > 1:
+        return max_norm_blocks(forces, nblocks)
     fmax2 = 0.0
-    for i in range(n):
+    for i in range(forces.shape[0]):
         f2 = forces[i, 0] ** 2 + forces[i, 1] ** 2 + forces[i, 2] ** 2
         if f2 > fmax2:
             fmax2 = f2
     return math.sqrt(fmax2)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _dot(a, b, nblocks):
+    """a . b: BLAS in one block (the serial loop's rounding, unchanged), else summed block by block."""
+    if nblocks > 1:
+        return dot_blocks(a, b, nblocks)
+    return np.dot(a.reshape(-1), b.reshape(-1))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _axpby(y, alpha, beta, x, nblocks):
+    """y <- alpha y + beta x (element-wise: the same values in any blocking)."""
+    if nblocks > 1:
+        axpby_blocks(y, alpha, beta, x, nblocks)
+        return
+    yl = y.reshape(-1)
+    xl = x.reshape(-1)
+    for k in range(yl.shape[0]):
+        yl[k] = alpha * yl[k] + beta * xl[k]
 
 
 @njit(cache=True, nogil=True)
@@ -155,11 +178,11 @@ def fire_steps(
     steps = 0
     stop = RUNNING
     top1 = radii.max() if n > 0 else 0.0
-    fl = forces.reshape(-1)
-    vl = vel.reshape(-1)
+    # from N = 2 * BLOCK_ROWS on the vector updates run in the kernels' row blocks over the threads
+    nb = n_blocks(n)
     while True:
         # convergence before every step, as ASE's irun
-        if _max_force_and_energy_floor(forces, n) < fmax:
+        if _max_force(forces, nb) < fmax:
             stop = CONVERGED
             break
         if n > 0 and energy / n < energy_floor:
@@ -167,7 +190,7 @@ def fire_steps(
             break
         if steps >= max_steps:
             break
-        P = np.dot(fl, vl)
+        P = _dot(forces, vel, nb)
         if variant2:
             if P > 0.0:
                 istate[0] += 1
@@ -186,57 +209,48 @@ def fire_steps(
                     if dt * f_dec >= dt_min:
                         dt *= f_dec
                     alpha = alpha_start
-                for k in range(3 * n):
-                    pos.reshape(-1)[k] -= 0.5 * dt * vl[k]
-                    vl[k] = 0.0
-            for k in range(3 * n):
-                vl[k] += dt * fl[k]
-            vnorm = math.sqrt(np.dot(vl, vl))
-            fnorm = math.sqrt(np.dot(fl, fl))
+                _axpby(pos, 1.0, -0.5 * dt, vel, nb)  # half a step back, from rest
+                vel[:, :] = 0.0
+            _axpby(vel, 1.0, dt, forces, nb)
+            vnorm = math.sqrt(_dot(vel, vel, nb))
+            fnorm = math.sqrt(_dot(forces, forces, nb))
             if fnorm > 0.0:
-                c = alpha * vnorm / fnorm
-                for k in range(3 * n):
-                    vl[k] = (1.0 - alpha) * vl[k] + c * fl[k]
+                _axpby(vel, 1.0 - alpha, alpha * vnorm / fnorm, forces, nb)
         elif istate[2] > 0:  # original FIRE: no power check before the first move (as ASE)
             if P > 0.0:
-                vnorm = math.sqrt(np.dot(vl, vl))
-                fnorm = math.sqrt(np.dot(fl, fl))
-                c = alpha * vnorm / fnorm
-                for k in range(3 * n):
-                    vl[k] = (1.0 - alpha) * vl[k] + c * fl[k]
+                vnorm = math.sqrt(_dot(vel, vel, nb))
+                fnorm = math.sqrt(_dot(forces, forces, nb))
+                _axpby(vel, 1.0 - alpha, alpha * vnorm / fnorm, forces, nb)
                 if istate[0] > n_min:
                     dt = min(dt * f_inc, dt_max)
                     alpha *= f_alpha
                 istate[0] += 1
             else:
                 istate[3] += 1
-                for k in range(3 * n):
-                    vl[k] = 0.0
+                vel[:, :] = 0.0
                 alpha = alpha_start
                 dt *= f_dec
                 istate[0] = 0
         if not variant2:
-            for k in range(3 * n):
-                vl[k] += dt * fl[k]
-        # position update, optionally capping each bubble's displacement
-        for i in range(n):
-            sx = dt * vel[i, 0]
-            sy = dt * vel[i, 1]
-            sz = dt * vel[i, 2]
-            if maxstep > 0.0:
-                d = math.sqrt(sx * sx + sy * sy + sz * sz)
-                if d > maxstep:
-                    sx *= maxstep / d
-                    sy *= maxstep / d
-                    sz *= maxstep / d
-            pos[i, 0] += sx
-            pos[i, 1] += sy
-            pos[i, 2] += sz
+            _axpby(vel, 1.0, dt, forces, nb)
+        # position update, optionally capping each bubble's displacement, and the list brought up to date
+        if nb > 1:
+            rebuilt = move_blocks(pos, vel, dt, maxstep, radii, ref_pos, ref_rad, nb) > r_buffer[0]
+            if rebuilt:
+                offsets, partners, _ = rebuild(
+                    pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, partners
+                )
+        else:
+            for i in range(n):
+                sx, sy, sz = capped_step(vel, i, dt, maxstep)
+                pos[i, 0] += sx
+                pos[i, 1] += sy
+                pos[i, 2] += sz
+            offsets, partners, rebuilt = refresh(
+                pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, offsets, partners
+            )
         istate[2] += 1
         steps += 1
-        offsets, partners, rebuilt = refresh(
-            pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, offsets, partners
-        )
         if rebuilt:
             n_builds += 1
         energy = kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status)
