@@ -318,7 +318,7 @@ def thread_scaling(n: int, rounds: int = 5, threads: int = 2) -> dict:
     reps = max(3, int(2e6 // n))
     fire_atoms = atoms.copy()
     fire_atoms.rattle(1e-3 * float(atoms.arrays["radii"].mean()), seed=2)  # something to relax
-    fire_steps = max(20, int(1e6 // n))
+    fire_steps = max(50, int(5e6 // n))  # enough steps that the run's set-up does not weigh
 
     def fire(k):
         a = fire_atoms.copy()
@@ -329,7 +329,7 @@ def thread_scaling(n: int, rounds: int = 5, threads: int = 2) -> dict:
         return (time.perf_counter() - t0) / fire_steps
 
     def euler(k):
-        return euler_step_ns(atoms, ripening=True, steps=max(20, int(2e6 // n))) * 1e-9 * n
+        return euler_step_ns(atoms, ripening=True, steps=max(50, int(1e7 // n))) * 1e-9 * n
 
     tasks = {
         "ase_foam kernel": lambda k: _timed(lambda r: [ours.call() for _ in range(r)], reps),
@@ -359,6 +359,19 @@ def thread_scaling(n: int, rounds: int = 5, threads: int = 2) -> dict:
         print(f"  {label:34s} {rows[-1]['ns_one_thread']:7.1f} -> {rows[-1]['ns_threads']:7.1f} ns/bubble "
               f"on {threads} threads: {rows[-1]['speedup']:.2f}x", flush=True)  # fmt: skip
     return {"n": n, "threads": threads, "blocks": int(n_blocks(n)), "rows": rows}
+
+
+def _kept_sections() -> dict:
+    """The sections of peers.json a full run does not re-time (threads, the ripening step's history), kept."""
+    import json
+
+    from common import RESULTS
+
+    path = RESULTS / "peers.json"
+    if not path.exists():
+        return {}
+    old = json.loads(path.read_text())
+    return {k: v for k, v in old.items() if k in ("threads", "threads_command", "threads_commit", "history")}
 
 
 # ------------------------------------------------------------------ timing
@@ -524,7 +537,7 @@ def main() -> None:
         write_json("peers.json", payload)
         return
     rows = []
-    extra = {}
+    extra = _kept_sections()
     for n in args.sizes:
         print(f"N = {n}", flush=True)
         got = bench(n, args.rounds, with_jax=not args.no_jax and n <= args.jax_max, with_lepton=n <= args.lepton_max)
