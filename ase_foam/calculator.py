@@ -121,6 +121,8 @@ class _PositionsCall:
     order: np.ndarray
     work: np.ndarray
     z_tol: float
+    row_forces: np.ndarray  # the kernel's forces in row order, when that is not the user's
+    excursion: float = np.inf  # the list's excursion at snap, or a bound on it (inf: unknown)
 
 
 # the properties of one energy + forces pass, which a call that moved positions only computes directly
@@ -445,6 +447,8 @@ class BubbleCalculator(Calculator):
             snap.arrays[RADII],
             atoms.numbers,
             snap.numbers,
+            fast.excursion,
+            nl.r_buffer,
             res,
         )
         if res[6]:  # radii or numbers changed: the general path (its check_state sees them)
@@ -453,7 +457,8 @@ class BubbleCalculator(Calculator):
         if not res[0] and name in self.results:
             return self.results[name]
         self.results = {}
-        rebuild = res[4] + res[5] > nl.r_buffer
+        rebuild = bool(res[5]) and res[4] > nl.r_buffer  # a bound (res[5] = 0) is below r_buffer
+        fast.excursion = 0.0 if rebuild else res[4]
         if res[1] or (fast.box.dim == 2 and res[3] - res[2] > fast.z_tol) or (rebuild and len(fast.order)):
             # the general path with the copy as refilled: its checks name the problem, its sort is made afresh
             self._moved = None
@@ -467,8 +472,8 @@ class BubbleCalculator(Calculator):
         box = fast.box
         if rebuild:
             nl.build(pos, fast.radii, box)
-        n = len(fast.radii)
-        forces = np.empty((n, 3))  # the kernel sets every row
+        # the kernel sets every row; sorted rows go to the calculator's own buffer, never handed out
+        forces = fast.row_forces if len(fast.order) else np.empty((len(fast.radii), 3))
         status = self._moved_status
         status[0] = status[1] = -1
         energy = kernels.energy_forces(
@@ -581,10 +586,12 @@ class BubbleCalculator(Calculator):
         if order is None:
             order = np.empty(0, dtype=np.int64)
             work = np.empty((st.n, 3)) if st.box.dim == 2 else np.empty((0, 3))
+            row_forces = np.empty((0, 3))
         else:
             work = np.empty((st.n, 3))
+            row_forces = np.empty((st.n, 3))
         z_tol = 1e-3 * float(np.mean(snap.arrays[RADII]))
-        return _PositionsCall(snap, st.box, st.radii, nl, order, work, z_tol)
+        return _PositionsCall(snap, st.box, st.radii, nl, order, work, z_tol, row_forces)
 
     def _in_zorder(self, st: FoamState) -> tuple[FoamState, np.ndarray, VerletList]:
         """``st`` in the Z-order of the last list build, its list, and the order (refreshed at each rebuild)."""

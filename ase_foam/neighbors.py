@@ -428,36 +428,43 @@ def max_pair_excursion(pos, radii, ref_pos, ref_radii):
     return top1 + top2
 
 
-# what a block of moved_positions reports: [changed, not finite, z min, z max, top1, top2, others changed]
+# what moved_positions reports: [changed, not finite, z min, z max, excursion, exact, others changed]
 _MOVED_FIELDS = 7
+# relative slack of the excursion bound, far above its round-off: the bound never falls below the exact value
+_BOUND_SLACK = 1e-9
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _moved_rows(new, snap, work, order, radii, ref_pos, ref_rad, dim, r_new, r_old, z_new, z_old, k0, k1, res):
-    """:func:`moved_positions` over rows k0 .. k1-1, into ``res`` (see _MOVED_FIELDS).
+def _moved_rows(new, snap, work, order, dim, r_new, r_old, z_new, z_old, k0, k1, res):
+    """The copy and checks of :func:`moved_positions` over rows k0 .. k1-1, into ``res``.
 
-    Four plain loops rather than one: each vectorises or streams on its own,
-    and together they cost less than one fused loop (measured: ~3 against
-    5.4 ns per bubble at N = 1e4; chunks of rows kept in L1 across the loops
-    cost more still, 7.5 ns).
+    Plain loops rather than one: each vectorises or streams on its own, and
+    together they cost less than one fused loop (measured: ~3 against 5.4 ns
+    per bubble at N = 1e4; chunks of rows kept in L1 across the loops cost
+    more still, 7.5 ns). res[4] gets the largest squared step.
     """
     others = 0
     for k in range(k0, k1):  # a change of radii or numbers sends the call down ASE's full path
         others |= (r_new[k] != r_old[k]) | (z_new[k] != z_old[k])
-    a = new.reshape(-1)
-    b = snap.reshape(-1)
     changed = 0
     finite = 1
-    for k in range(3 * k0, 3 * k1):
-        x = a[k]
-        changed |= x != b[k]  # NaN is never equal to itself: a NaN state counts as moved
-        finite &= x - x == 0.0
-        b[k] = x
+    step2 = 0.0
+    for i in range(k0, k1):
+        x = new[i, 0]
+        y = new[i, 1]
+        z = new[i, 2]
+        dx = x - snap[i, 0]
+        dy = y - snap[i, 1]
+        dz = z - snap[i, 2]
+        changed |= (x != snap[i, 0]) | (y != snap[i, 1]) | (z != snap[i, 2])  # NaN is never equal: moved
+        finite &= (x - x == 0.0) & (y - y == 0.0) & (z - z == 0.0)
+        step2 = max(step2, dx * dx + dy * dy + dz * dz)
+        snap[i, 0] = x
+        snap[i, 1] = y
+        snap[i, 2] = z
     z_lo = np.inf
     z_hi = -np.inf
-    rows = snap
     if work.shape[0] > 0:  # the kernels' own copy: sorted rows, z = 0 in 2D (read from new: snap is being written)
-        rows = work
         permuted = order.shape[0] > 0
         for k in range(k0, k1):
             u = order[k] if permuted else k
@@ -467,79 +474,100 @@ def _moved_rows(new, snap, work, order, radii, ref_pos, ref_rad, dim, r_new, r_o
             work[k, 0] = new[u, 0]
             work[k, 1] = new[u, 1]
             work[k, 2] = 0.0 if dim == 2 else z
-    top1 = -np.inf
-    top2 = -np.inf
-    for k in range(k0, k1):  # max_pair_excursion's sum, term by term
-        dx = rows[k, 0] - ref_pos[k, 0]
-        dy = rows[k, 1] - ref_pos[k, 1]
-        dz = rows[k, 2] - ref_pos[k, 2]
-        top1, top2 = top_two(top1, top2, math.sqrt(dx * dx + dy * dy + dz * dz) + (radii[k] - ref_rad[k]))
     res[0] = changed
     res[1] = 1 - finite
     res[2] = z_lo
     res[3] = z_hi
-    res[4] = top1
-    res[5] = top2
+    res[4] = step2
+    res[5] = 0.0
     res[6] = others
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _excursion_rows(rows, radii, ref_pos, ref_rad, k0, k1, res):
+    """The two largest terms of :func:`max_pair_excursion` over rows k0 .. k1-1, into res[0], res[1]."""
+    top1 = -np.inf
+    top2 = -np.inf
+    for k in range(k0, k1):
+        dx = rows[k, 0] - ref_pos[k, 0]
+        dy = rows[k, 1] - ref_pos[k, 1]
+        dz = rows[k, 2] - ref_pos[k, 2]
+        top1, top2 = top_two(top1, top2, math.sqrt(dx * dx + dy * dy + dz * dz) + (radii[k] - ref_rad[k]))
+    res[0] = top1
+    res[1] = top2
+
+
 @njit(cache=True, nogil=True, parallel=True)
-def _moved_blocks(new, snap, work, order, radii, ref_pos, ref_rad, dim, r_new, r_old, z_new, z_old, nblocks, res):
-    n = snap.shape[0]
-    bounds = _block_bounds(n, nblocks)
+def _moved_blocks(new, snap, work, order, dim, r_new, r_old, z_new, z_old, nblocks, res):
+    bounds = _block_bounds(snap.shape[0], nblocks)
     per = np.empty((nblocks, _MOVED_FIELDS))
     for b in prange(nblocks):
-        _moved_rows(
-            new,
-            snap,
-            work,
-            order,
-            radii,
-            ref_pos,
-            ref_rad,
-            dim,
-            r_new,
-            r_old,
-            z_new,
-            z_old,
-            bounds[b],
-            bounds[b + 1],
-            per[b],
-        )
+        _moved_rows(new, snap, work, order, dim, r_new, r_old, z_new, z_old, bounds[b], bounds[b + 1], per[b])
     res[:] = per[0]
-    for b in range(1, nblocks):  # every field merges exactly (or, first, min, max, top two)
-        res[0] = max(res[0], per[b, 0])
-        res[1] = max(res[1], per[b, 1])
+    for b in range(1, nblocks):  # every field merges exactly (or, min, max)
+        for f in (0, 1, 3, 4, 6):
+            res[f] = max(res[f], per[b, f])
         res[2] = min(res[2], per[b, 2])
-        res[3] = max(res[3], per[b, 3])
-        res[4], res[5] = top_two(res[4], res[5], per[b, 4])
-        res[4], res[5] = top_two(res[4], res[5], per[b, 5])
-        res[6] = max(res[6], per[b, 6])
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _excursion_blocks(rows, radii, ref_pos, ref_rad, nblocks):
+    bounds = _block_bounds(rows.shape[0], nblocks)
+    per = np.empty((nblocks, 2))
+    for b in prange(nblocks):
+        _excursion_rows(rows, radii, ref_pos, ref_rad, bounds[b], bounds[b + 1], per[b])
+    top1 = -np.inf
+    top2 = -np.inf
+    for b in range(nblocks):  # the top two of the blocks' top twos: exact
+        top1, top2 = top_two(top1, top2, per[b, 0])
+        top1, top2 = top_two(top1, top2, per[b, 1])
+    return top1 + top2
 
 
 @njit(cache=True, nogil=True)
-def moved_positions(new, snap, work, order, radii, ref_pos, ref_rad, dim, r_new, r_old, z_new, z_old, res):
+def moved_positions(
+    new, snap, work, order, radii, ref_pos, ref_rad, dim, r_new, r_old, z_new, z_old, excursion, r_buffer, res
+):
     """One pass for a calculator call in which the positions may have moved.
 
     Copies the user's positions ``new`` into the calculator's copy ``snap``
     (both in the user's order) and into ``work``, the kernels' input in their
     row order ``order`` (``work`` empty: the kernels read ``snap``; ``order``
     empty: the identity), with z = 0 in 2D. On the way it finds whether
-    anything moved, whether a position is not finite, the z range, and the
-    Verlet-list excursion of :func:`max_pair_excursion` (against ``ref_pos``,
-    ``ref_rad`` in row order, ``radii`` in row order), and whether the user's
-    radii ``r_new`` or numbers ``z_new`` differ from the copy's. The two
-    largest excursions are merged exactly, so the blocks (over the threads
-    numba is given from N = 2 * BLOCK_ROWS on) give one answer for any thread
-    count. ``res`` receives the fields of ``_MOVED_FIELDS``.
+    anything moved, whether a position is not finite, the z range, and
+    whether the user's radii ``r_new`` or numbers ``z_new`` differ from the
+    copy's (see _MOVED_FIELDS for ``res``).
+
+    The Verlet-list excursion of :func:`max_pair_excursion` (``ref_pos``,
+    ``ref_rad``, ``radii`` in row order) is computed only when it may exceed
+    ``r_buffer``: every bubble's term grows by at most its step, so
+    ``excursion`` (the value, or a bound, at ``snap``) plus twice the largest
+    step bounds it. Where the bound stays below ``r_buffer`` it is returned
+    (res[5] = 0) and the list is valid; otherwise the exact value (res[5] =
+    1). Rebuild decisions are therefore those of the exact test. From N = 2 *
+    BLOCK_ROWS on the rows go in blocks over the threads numba is given; every
+    result merges exactly, the same for any thread count.
     """
-    nblocks = n_blocks(snap.shape[0])
+    n = snap.shape[0]
+    nblocks = n_blocks(n)
     if nblocks > 1:
-        _moved_blocks(new, snap, work, order, radii, ref_pos, ref_rad, dim, r_new, r_old, z_new, z_old, nblocks, res)
+        _moved_blocks(new, snap, work, order, dim, r_new, r_old, z_new, z_old, nblocks, res)
     else:
-        _moved_rows(
-            new, snap, work, order, radii, ref_pos, ref_rad, dim, r_new, r_old, z_new, z_old, 0, snap.shape[0], res
-        )
+        _moved_rows(new, snap, work, order, dim, r_new, r_old, z_new, z_old, 0, n, res)
+    if res[1] or res[6]:
+        return  # the caller takes the general path, which names the problem
+    bound = excursion + 2.0 * math.sqrt(res[4])
+    if bound + _BOUND_SLACK * (abs(bound) + r_buffer) <= r_buffer:
+        res[4] = bound
+        return
+    rows = work if work.shape[0] > 0 else snap
+    if nblocks > 1:
+        res[4] = _excursion_blocks(rows, radii, ref_pos, ref_rad, nblocks)
+    else:
+        top = np.empty(2)
+        _excursion_rows(rows, radii, ref_pos, ref_rad, 0, n, top)
+        res[4] = top[0] + top[1]
+    res[5] = 1.0
 
 
 @njit(cache=True, nogil=True)

@@ -130,3 +130,36 @@ def test_the_list_is_the_same_for_any_block_count_and_buffer():
         for buffer in (0, 100, m1):  # from an empty buffer, one that overflows in the blocks, one that fits
             o, p, m = build_half_list(*args, np.empty(buffer, dtype=np.int32), nblocks)
             assert m == m1 and np.array_equal(o, o1) and np.array_equal(p[:m], p1[:m1])
+
+
+def test_moved_positions_bounds_the_excursion_and_computes_it_when_the_bound_reaches_the_buffer():
+    """The excursion bound (last value + twice the largest step) is never below the exact value, and tight."""
+    from ase_foam.neighbors import moved_positions
+
+    rng = np.random.default_rng(3)
+    n = 50
+    ref = rng.uniform(0.0, 10.0, (n, 3))
+    a = rng.uniform(0.8, 1.2, n)
+    snap = ref.copy()
+    e, step = 0.05, 0.02
+    snap[:2, 0] += e  # the two largest terms, e each
+    before = max_pair_excursion(snap, a, ref, a)
+    assert before == pytest.approx(2 * e)
+    new = snap.copy()
+    new[:2, 0] += step  # both move further out by the largest step: the bound is reached exactly
+    new[2:] += rng.uniform(-step, step, (n - 2, 3)) / 2
+    exact = max_pair_excursion(new, a, ref, a)
+    assert exact == pytest.approx(2 * (e + step))
+    none = np.empty((0, 3))
+    order = np.empty(0, dtype=np.int64)
+    z = np.ones(n, dtype=np.int64)
+    res = np.empty(7)
+    for r_buffer, computed in ((2 * e + 1.5 * step, True), (2 * e + 2.5 * step, False)):
+        s = snap.copy()
+        moved_positions(new, s, none, order, a, ref, a, 3, a, a.copy(), z, z.copy(), before, r_buffer, res)
+        assert np.array_equal(s, new) and res[0] == 1 and res[1] == 0 and res[6] == 0
+        assert bool(res[5]) == computed
+        if computed:
+            assert res[4] == exact and res[4] > r_buffer  # the list must be rebuilt: the exact test says so
+        else:
+            assert exact <= res[4] <= r_buffer
