@@ -371,7 +371,8 @@ def _kept_sections() -> dict:
     if not path.exists():
         return {}
     old = json.loads(path.read_text())
-    return {k: v for k, v in old.items() if k in ("threads", "threads_command", "threads_commit", "history")}
+    keep = ("threads", "threads_command", "threads_commit", "history", "million", "million_commit")
+    return {k: v for k, v in old.items() if k in keep}
 
 
 # ------------------------------------------------------------------ timing
@@ -533,6 +534,7 @@ def main() -> None:
         payload["euler_commit"] = machine().get("commit")
         if args.million:
             payload["million"] = million()
+            payload["million_commit"] = machine().get("commit")
             print(f"  N = 1e6 Euler step (ripening on): {payload['million']}", flush=True)
         write_json("peers.json", payload)
         return
@@ -557,6 +559,7 @@ def main() -> None:
         write_json("peers.json", payload | extra)
     if args.million:
         extra["million"] = million()
+        extra["million_commit"] = machine().get("commit")
         print(f"  N = 1e6 Euler step (ripening on): {extra['million']}", flush=True)
         write_json("peers.json", payload | extra)
     chart(rows, DOCS_IMG / "bench_peers.png")

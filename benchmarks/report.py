@@ -662,18 +662,25 @@ def peers_section(lines):
         "contacts come from the list, and the rattlers of one step (nearly every removal: b_mf shrinks them) "
         "share their residual with all bubbles in one pass; what a removal step still costs is that pass and "
         "an exact recompute of every radius from its volume.",
-        "* **3 (`get_forces`):** ASE's contract costs ~7 passes over the arrays per call: the copy of the "
-        "positions into the calculator's atoms, comparisons of positions, numbers and radii with the last "
-        "call, the check that positions are finite, the Verlet-buffer test and the copy of the returned "
-        "forces (profiled: ~18 ns per bubble at N = 1e4), plus ~20 us of Python at N = 1e3.",
+        "* **3 (`get_forces`):** a call in which only the positions moved (an optimiser's or a dynamics' "
+        "call through ASE) is answered by one numba pass and the kernel: the pass compares the positions with "
+        "the calculator's copy and refills it, checks that they are finite, that radii and numbers did not "
+        "change, and bounds the Verlet excursion by its last value plus twice the largest step (computed "
+        "exactly only when the bound reaches the buffer). What is left: that pass (~3-4 ns per bubble), the "
+        "copy of the returned forces that ASE's contract asks for, ~5 us of Python and numba dispatch per "
+        "call (what keeps N = 1e3 above 1.2x), and at N = 1e5 the pass's memory traffic, which the kernel "
+        "pays after it.",
         "* **4 (input order):** scattered input (consecutive bubbles more than 8 mean radii apart, N >= 32768) is "
-        "computed in Z-order and answered in the user's order; the permutation costs two O(N) gathers per "
-        "call. FIRE and the dynamics take the user's order as it is (the builders hand over Z-ordered foams).",
-        "* **5 (threads):** the kernels scale (~1.9x); get_forces, FIRE and the Euler step keep serial parts: "
-        "the ASE path above, FIRE's vector updates, the binning of the list build, and the removals.",
-        "* **6 (N = 1e6):** the rattler removals, ~10 per step at N = 1e6 (one pass over the foam each step), "
-        "list rebuilds (~700 ns per bubble each, serial binning), and memory traffic: at N = 1e6 the state no "
-        "longer fits in cache.",
+        "computed in Z-order and answered in the user's order; the permutation costs a gather of the positions "
+        "and a scatter of the forces per call, random accesses both. FIRE and the dynamics take the user's "
+        "order as it is (the builders hand over Z-ordered foams).",
+        "* **5 (threads):** the kernels, the list build's search, the calculator's positions pass, FIRE's "
+        "vector updates (largest force, power, kick, mixing, norms, move and excursion) and the Euler step's "
+        "pass over the bubbles all run in the same row blocks; what stays serial is the list build's binning "
+        "and, in a step where bubbles vanish, the removals' scan and the rattlers' volume passes.",
+        "* **6 (N = 1e6):** the rattler removals, ~18 per step at N = 1e6 (one pass over the foam and an exact "
+        "recompute of every radius, each step), list rebuilds (~650 ns per bubble each, serial binning), and "
+        "memory traffic: at N = 1e6 the state no longer fits in cache (the flux kernel costs 90 against 48 ns).",
         "",
         "",
     ]
