@@ -432,6 +432,7 @@ class BubbleCalculator(Calculator):
         return result.copy() if isinstance(result, np.ndarray) else result
 
     def _moved_pass(self, name, atoms, fast, snap, new, r_new):
+        """The pass and the kernel of :meth:`_positions_call`; None where radii or numbers changed."""
         res = self._moved_res
         nl = fast.nl
         moved_positions(
