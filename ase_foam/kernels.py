@@ -48,14 +48,18 @@ CHUNK = 64
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho):
+def _gather_chunk(
+    pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, inv_radii, ba, bj, bq, flux
+):  # fmt: skip
     """Owners, separations r_i - r_j and a_i + a_j of list entries p0 .. p0+m-1.
 
     In a skewed box the separations are minimum images already; in an
     orthorhombic one they are raw, and the arithmetic pass takes the image
-    with :func:`_box_image`, where it vectorises. Returns the owner of the
-    last entry (rows are in order: the owner only ever advances, and the next
-    chunk starts its search there).
+    with :func:`_box_image`, where it vectorises. With ``flux`` also a_i, a_j
+    and 1/a_i - 1/a_j into (ba, bj, bq), in the same loop: a second gather
+    loop costs the flux kernel ~8 ns per bubble (measured at N = 1e4). Returns
+    the owner of the last entry (rows are in order: the owner only ever
+    advances, and the next chunk starts its search there).
     """
     end = offsets[i + 1]
     for q in range(m):
@@ -73,7 +77,13 @@ def _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H
         bx[q] = dx
         by[q] = dy
         bz[q] = dz
-        bs[q] = radii[i] + radii[j]
+        ai = radii[i]
+        aj = radii[j]
+        bs[q] = ai + aj
+        if flux:
+            ba[q] = ai
+            bj[q] = aj
+            bq[q] = inv_radii[i] - inv_radii[j]
     return i
 
 
@@ -116,7 +126,9 @@ def _energy_forces_rows(pos, radii, H, Hinv, ortho, offsets, partners, eps, forc
     fzi = 0.0
     for p0 in range(p_lo, p_hi, CHUNK):
         m = min(CHUNK, p_hi - p0)
-        i = _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho)
+        i = _gather_chunk(
+            pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, radii, bs, bs, bs, False
+        )
         for q in range(m):
             dx = bx[q]
             dy = by[q]
@@ -413,13 +425,9 @@ def _forces_flux_rows(
     qi = 0.0
     for p0 in range(p_lo, p_hi, CHUNK):
         m = min(CHUNK, p_hi - p0)
-        i = _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho)
-        for q in range(m):
-            a = bi[q]
-            j = partners[p0 + q]
-            ba[q] = radii[a]
-            bj[q] = radii[j]
-            bq[q] = inv_radii[a] - inv_radii[j]
+        i = _gather_chunk(
+            pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, inv_radii, ba, bj, bq, True
+        )
         for q in range(m):
             dx = bx[q]
             dy = by[q]
@@ -689,7 +697,9 @@ def hessian_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, o
     oz = 0.0
     for p0 in range(0, n_pairs, CHUNK):
         m = min(CHUNK, n_pairs - p0)
-        i = _gather_chunk(pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho)
+        i = _gather_chunk(
+            pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, radii, bs, bs, bs, False
+        )
         for q in range(m):
             a = bi[q]
             j = partners[p0 + q]
