@@ -35,15 +35,60 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
 
 from .neighbors import min_image, top_two
+
+
+@intrinsic
+def _float_bits(typingctx, x):
+    """The bits of a float64 as an int64 (a bit cast, no conversion)."""
+
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def _bits_float(typingctx, i):
+    """The float64 whose bits are the int64 ``i``."""
+
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return types.float64(types.int64), codegen
+
+
+# the exponent third of the cube root's first guess (bits(x) / 3 + this is within ~3% of x^(1/3))
+_CBRT_SEED = 0x2A9F7893782DA1CE
+
+
+@njit(cache=True, nogil=True, inline="always")
+def cube_root(x):
+    """x^(1/3) of a positive normal float, within 1 ulp (tests/test_removals.py).
+
+    numba's ``np.cbrt`` calls a scalar routine that costs ~10 ns and errs by
+    up to 3 ulp (measured); this one is plain arithmetic that LLVM inlines
+    and can vectorise: a first guess from the exponent bits, two Halley
+    steps (cubic convergence: 3% -> 1e-5 -> 1e-15) and a Newton step for the
+    last bit.
+    """
+    a = _bits_float(np.int64(_float_bits(x) * (1.0 / 3.0)) + _CBRT_SEED)
+    t = a * a * a
+    a = a * ((t + 2.0 * x) / (2.0 * t + x))  # the ratio first: a (t + 2x) would underflow for x < 1e-231
+    t = a * a * a
+    a = a * ((t + 2.0 * x) / (2.0 * t + x))
+    a2 = a * a
+    return a - (a2 * a - x) / (3.0 * a2)
 
 
 @njit(cache=True, nogil=True, inline="always")
 def radius_of_volume(v, dim):
     """a = (3V/4pi)^(1/3) in 3D, sqrt(V/pi) in 2D (V > 0)."""
-    return np.cbrt(v * (3.0 / (4.0 * math.pi))) if dim == 3 else math.sqrt(v / math.pi)
+    return cube_root(v * (3.0 / (4.0 * math.pi))) if dim == 3 else math.sqrt(v / math.pi)
 
 
 @njit(cache=True, nogil=True)

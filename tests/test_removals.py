@@ -152,3 +152,26 @@ def test_list_owners_is_the_transpose_of_the_list():
     expected = sorted(zip(j.tolist(), i.tolist(), strict=True))
     got = [(k, int(r)) for k in range(len(radii)) for r in rows[start[k] : start[k + 1]]]
     assert got == expected  # every (partner, owner) once, owners ascending
+
+
+def test_cube_root_is_within_one_ulp_of_the_exact_root():
+    """The radii's cube root (plain arithmetic, vectorisable) against an extended-precision reference."""
+    from numba import njit
+
+    from ase_foam.ripening import cube_root
+
+    @njit
+    def roots(x):
+        out = np.empty_like(x)
+        for i in range(x.shape[0]):
+            out[i] = cube_root(x[i])
+        return out
+
+    rng = np.random.default_rng(0)
+    x = np.concatenate([np.exp(rng.uniform(-690, 690, 200_000)), 2.0 ** np.arange(-1000, 1000), [1.0, 8.0, 27.0]])
+    got = roots(x)
+    ref = np.cbrt(x).astype(np.longdouble)  # numpy's libm root, refined by one Newton step in 80-bit precision
+    ref -= (ref**3 - x.astype(np.longdouble)) / (3 * ref**2)
+    err = np.abs(got.astype(np.longdouble) - ref) / np.spacing(got).astype(np.longdouble)
+    assert float(err.max()) <= 1.0
+    assert np.array_equal(roots(np.array([1.0, 8.0, 27.0, 2.0**-300 * 8])), [1.0, 2.0, 3.0, 2.0**-100 * 2])
