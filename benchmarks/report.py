@@ -655,13 +655,15 @@ def peers_section(lines):
         "",
         "* **1 (LAMMPS):** the scalar gather and scatter (each listed pair loads two positions and stores two "
         "forces) and the buffer pairs (about a third of the listed pairs) evaluated for nothing.",
-        "* **2 (the ripening step):** the flux kernel costs ~15 ns per bubble more than the force kernel (the "
-        "contact area, the radii and 1/a gathers, the flux scatter), and the pass over the bubbles ~15 ns more "
-        "with ripening (a cube root and a division per bubble, in libm: numba's LLVM has no vector cube root). "
-        "Removals no longer leave the loop: a vanished bubble stays with a = 0 until the loop returns, its "
-        "contacts come from the list, and the rattlers of one step (nearly every removal: b_mf shrinks them) "
-        "share their residual with all bubbles in one pass; what a removal step still costs is that pass and "
-        "an exact recompute of every radius from its volume.",
+        "* **2 (the ripening step):** the flux kernel costs ~13 ns per bubble more than the force kernel (the "
+        "contact area, the radii and 1/a gathers, now in the same gather loop as the separations, and the flux "
+        "scatter), and the pass over the bubbles ~10 ns more with ripening: the rate law, and a radius from "
+        "each new volume. That cube root is now plain inlined arithmetic (a guess from the exponent bits, two "
+        "Halley steps and a Newton step, within 1 ulp) instead of numba's np.cbrt, a ~10 ns scalar call; "
+        "splitting the pass so that LLVM vectorises it gained nothing more (measured). Removals no longer "
+        "leave the loop: a vanished bubble stays with a = 0 until the loop returns, its contacts come from the "
+        "list, and the rattlers of one step share their residual with all bubbles in one pass; what a removal "
+        "step still costs is that pass and a recompute of every radius from its volume.",
         "* **3 (`get_forces`):** a call in which only the positions moved (an optimiser's or a dynamics' "
         "call through ASE) is answered by one numba pass and the kernel: the pass compares the positions with "
         "the calculator's copy and refills it, checks that they are finite, that radii and numbers did not "
