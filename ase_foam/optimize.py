@@ -96,6 +96,7 @@ FIRE_DEFAULTS = {
 
 @njit(cache=True, nogil=True)
 def _max_force(forces, nblocks):
+    """max_i |F_i| (exact in any blocking: the blocks' maxima merge exactly)."""
     if nblocks > 1:
         return max_norm_blocks(forces, nblocks)
     fmax2 = 0.0

@@ -64,17 +64,6 @@ def axpby_blocks(y, alpha, beta, x, nblocks):
                 y[i, d] = alpha * y[i, d] + beta * x[i, d]
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def halt_blocks(pos, vel, dt, nblocks):
-    """FIRE 2.0's stop after an uphill step: pos <- pos - dt v / 2, v <- 0."""
-    bounds = _block_bounds(pos.shape[0], nblocks)
-    for k in prange(nblocks):
-        for i in range(bounds[k], bounds[k + 1]):
-            for d in range(3):
-                pos[i, d] -= 0.5 * dt * vel[i, d]
-                vel[i, d] = 0.0
-
-
 @njit(cache=True, nogil=True, inline="always")
 def capped_step(vel, i, dt, maxstep):
     """The displacement dt v_i of bubble i, scaled down to length ``maxstep`` if longer (maxstep <= 0: no cap)."""
