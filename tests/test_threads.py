@@ -105,3 +105,41 @@ def test_threads_are_validated():
         BubbleCalculator(threads=0)
     with pytest.raises(ValueError, match="pool has"):
         BubbleCalculator(threads=numba.config.NUMBA_NUM_THREADS + 1)
+
+
+def test_blocked_vector_updates_match_numpy():
+    """FIRE's blocked updates (ase_foam.vectors) against numpy: exact where element-wise or maxima, round-off for sums."""
+    from ase_foam.neighbors import max_pair_excursion
+    from ase_foam.vectors import axpby_blocks, dot_blocks, max_norm_blocks, move_blocks
+
+    rng = np.random.default_rng(4)
+    n = N_BLOCKED
+    a, b = rng.standard_normal((n, 3)), rng.standard_normal((n, 3))
+    for nblocks in (2, 5):
+        assert dot_blocks(a, b, nblocks) == pytest.approx(float(np.sum(a * b)), rel=1e-12)
+        assert max_norm_blocks(a, nblocks) == np.sqrt(np.max(np.sum(a**2, axis=1)))
+        y = a.copy()
+        axpby_blocks(y, 0.7, 0.3, b, nblocks)
+        assert np.array_equal(y, 0.7 * a + 0.3 * b)
+    pos, vel = rng.uniform(0, 30, (n, 3)), rng.standard_normal((n, 3))
+    radii = rng.uniform(0.8, 1.2, n)
+    ref = pos.copy()
+    for maxstep in (0.0, 0.05):
+        moved = pos.copy()
+        excursion = move_blocks(moved, vel, 0.02, maxstep, radii, ref, radii, 4)
+        step = 0.02 * vel
+        if maxstep > 0:
+            d = np.linalg.norm(step, axis=1, keepdims=True)
+            step = np.where(d > maxstep, step * (maxstep / d), step)
+        assert np.allclose(moved, pos + step, rtol=0, atol=1e-15)
+        assert excursion == max_pair_excursion(moved, radii, ref, radii)
+
+
+def test_blocked_fire_follows_the_generic_numpy_path(big_foam):
+    """The fast FIRE in blocks and ASE-style FIRE in numpy take the same steps, to round-off."""
+    fast, generic = _copy(big_foam, 2), _copy(big_foam, 2)
+    FIRE(fast).run(fmax=1e-12, steps=40)
+    FIRE(generic, fast=False).run(fmax=1e-12, steps=40)
+    scale = float(np.mean(big_foam.arrays["radii"]))
+    assert np.abs(fast.positions - generic.positions).max() <= 1e-9 * scale
+    assert fast.get_potential_energy() == pytest.approx(generic.get_potential_energy(), rel=1e-9)
