@@ -143,3 +143,29 @@ def test_blocked_fire_follows_the_generic_numpy_path(big_foam):
     scale = float(np.mean(big_foam.arrays["radii"]))
     assert np.abs(fast.positions - generic.positions).max() <= 1e-9 * scale
     assert fast.get_potential_energy() == pytest.approx(generic.get_potential_energy(), rel=1e-9)
+
+
+def test_positions_only_calls_in_blocks_are_the_general_paths(big_foam):
+    """The calculator's one-pass call runs in blocks from N = 2 * BLOCK_ROWS on: the general path's results still."""
+    from test_calculator import _GeneralPathOnly
+
+    fast, ref = big_foam.copy(), big_foam.copy()
+    fast.calc = BubbleCalculator(threads=2)
+    ref.calc = _GeneralPathOnly(threads=1)
+    rng = np.random.default_rng(8)
+    assert np.array_equal(fast.get_forces(), ref.get_forces())
+    for step in (1e-4, 0.2, 1e-4):  # 0.2 rebuilds the list
+        d = step * rng.standard_normal((len(fast), 3))
+        fast.positions += d
+        ref.positions += d
+        calls = fast.calc.n_kernel_calls
+        assert fast.calc._moved is not None
+        assert np.array_equal(fast.get_forces(), ref.get_forces())
+        assert fast.get_potential_energy() == ref.get_potential_energy()
+        assert fast.calc.n_kernel_calls == calls + 1 and fast.calc._moved is not None
+    half = len(fast) // 2  # a bubble in contact in the second block: the blocks' flags merge
+    k = half + int(np.argmax(np.abs(fast.get_forces()[half:]).sum(axis=1)))
+    before = fast.get_forces()
+    fast.arrays["radii"][k] *= 1.1  # a radius changed in place
+    ref.arrays["radii"][k] *= 1.1
+    assert np.array_equal(fast.get_forces(), ref.get_forces()) and not np.array_equal(fast.get_forces(), before)
