@@ -375,11 +375,7 @@ class BubbleCalculator(Calculator):
                 return None
             if self.use_cache:
                 self.atoms = self._snapshot(atoms, system_changes)
-            self._snapped = True
-            try:
-                self.calculate(atoms, [name], system_changes)
-            finally:
-                self._snapped = False
+            self._calculate_snapped(atoms, name, system_changes)
         if name not in self.results:
             raise PropertyNotImplementedError(f"{name} not present in this calculation")
         result = self.results[name]
@@ -463,11 +459,7 @@ class BubbleCalculator(Calculator):
         if res[1] or (fast.box.dim == 2 and res[3] - res[2] > fast.z_tol) or (rebuild and len(fast.order)):
             # the general path with the copy as refilled: its checks name the problem, its sort is made afresh
             self._moved = None
-            self._snapped = True
-            try:
-                self.calculate(atoms, [name], ["positions"])
-            finally:
-                self._snapped = False
+            self._calculate_snapped(atoms, name, ["positions"])
             return self.results[name]
         pos = fast.work if len(fast.work) else snap.positions
         box = fast.box
@@ -499,6 +491,14 @@ class BubbleCalculator(Calculator):
             raise_if_coincident(status, snap.positions)
         self.results = {"energy": energy, "free_energy": energy, "forces": forces}
         return self.results[name]
+
+    def _calculate_snapped(self, atoms, name, system_changes) -> None:
+        """``calculate`` for ``name``, with the calculator's copy already refilled (it is not made again)."""
+        self._snapped = True
+        try:
+            self.calculate(atoms, [name], system_changes)
+        finally:
+            self._snapped = False
 
     def calculate(self, atoms=None, properties=("energy",), system_changes=all_changes):
         with using_threads(self.parameters.get("threads")):

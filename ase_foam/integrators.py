@@ -57,7 +57,7 @@ import numpy as np
 from numba import njit, prange
 
 from . import kernels
-from .neighbors import max_image_contacts, rebuild, refresh, top_two
+from .neighbors import excursion_term, max_image_contacts, rebuild, refresh, top_two
 from .ripening import apply_rate_law, list_owners, radii_from_volumes, radius_of_volume, remove_vanished_listed
 
 EULER, HEUN, RK4, BS23, ROS1, ROS2 = 0, 1, 2, 3, 4, 5
@@ -487,10 +487,7 @@ def _euler_bubbles(
             sum_a += a
             live += 1
         top1, top2 = top_two(top1, top2, a)
-        ex = pos[i, 0] - ref_pos[i, 0]
-        ey = pos[i, 1] - ref_pos[i, 1]
-        ez = pos[i, 2] - ref_pos[i, 2]
-        e = math.sqrt(ex * ex + ey * ey + ez * ez) + (a - ref_rad[i])
+        e = excursion_term(pos, ref_pos, radii, ref_rad, i)  # radii[i] is a by now
         eb = e + (rad_before[i] - a)  # the same with the radius before the step: the removal's contact test
         if eb > eb_max:
             eb_max = eb
@@ -575,10 +572,7 @@ def _radii_rows(i0, i1, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volu
             a = radii[i]
         inv_a[i] = 1.0 / a if a > 0.0 else 0.0
         top1, top2 = top_two(top1, top2, a)
-        dx = pos[i, 0] - ref_pos[i, 0]
-        dy = pos[i, 1] - ref_pos[i, 1]
-        dz = pos[i, 2] - ref_pos[i, 2]
-        e = math.sqrt(dx * dx + dy * dy + dz * dz) + (a - ref_rad[i])
+        e = excursion_term(pos, ref_pos, radii, ref_rad, i)  # radii[i] is a by now
         if e != e:
             nan = 1.0
         e1, e2 = top_two(e1, e2, e)

@@ -409,23 +409,52 @@ def top_two(t1, t2, v):
     return t1, t2
 
 
-@njit(cache=True, nogil=True)
-def max_pair_excursion(pos, radii, ref_pos, ref_radii):
-    """Sum of the two largest ``|r_i - r_i^ref| + (a_i - a_i^ref)``.
+@njit(cache=True, nogil=True, inline="always")
+def excursion_term(pos, ref_pos, radii, ref_rad, i):
+    """Bubble i's term ``|r_i - r_i^ref| + (a_i - a_i^ref)`` of :func:`max_pair_excursion`."""
+    dx = pos[i, 0] - ref_pos[i, 0]
+    dy = pos[i, 1] - ref_pos[i, 1]
+    dz = pos[i, 2] - ref_pos[i, 2]
+    return math.sqrt(dx * dx + dy * dy + dz * dz) + (radii[i] - ref_rad[i])
 
-    The list built at ``ref`` stays exact while this is below ``r_buffer``.
-    """
+
+@njit(cache=True, nogil=True, inline="always")
+def excursion_rows(pos, radii, ref_pos, ref_rad, k0, k1):
+    """(top1, top2, NaN seen) of the excursion terms of rows k0 .. k1-1."""
     top1 = -np.inf
     top2 = -np.inf
-    for i in range(pos.shape[0]):
-        dx = pos[i, 0] - ref_pos[i, 0]
-        dy = pos[i, 1] - ref_pos[i, 1]
-        dz = pos[i, 2] - ref_pos[i, 2]
-        v = math.sqrt(dx * dx + dy * dy + dz * dz) + (radii[i] - ref_radii[i])
+    nan = False
+    for i in range(k0, k1):
+        v = excursion_term(pos, ref_pos, radii, ref_rad, i)
         if v != v:
-            return np.inf  # NaN state: force a rebuild; callers check finiteness
-        top1, top2 = top_two(top1, top2, v)
+            nan = True
+        else:
+            top1, top2 = top_two(top1, top2, v)
+    return top1, top2, nan
+
+
+@njit(cache=True, nogil=True)
+def merge_excursions(per):
+    """The excursion from blocks' (top1, top2, NaN seen) rows: the top two of their top twos, exact."""
+    top1 = -np.inf
+    top2 = -np.inf
+    for b in range(per.shape[0]):
+        if per[b, 2]:
+            return np.inf
+        top1, top2 = top_two(top1, top2, per[b, 0])
+        top1, top2 = top_two(top1, top2, per[b, 1])
     return top1 + top2
+
+
+@njit(cache=True, nogil=True)
+def max_pair_excursion(pos, radii, ref_pos, ref_radii):
+    """Sum of the two largest ``|r_i - r_i^ref| + (a_i - a_i^ref)`` (inf for a NaN state).
+
+    The list built at ``ref`` stays exact while this is below ``r_buffer``.
+    A NaN state forces a rebuild; callers check finiteness.
+    """
+    top1, top2, nan = excursion_rows(pos, radii, ref_pos, ref_radii, 0, pos.shape[0])
+    return np.inf if nan else top1 + top2
 
 
 # what moved_positions reports: [changed, not finite, z min, z max, excursion, exact, others changed]
@@ -483,20 +512,6 @@ def _moved_rows(new, snap, work, order, dim, r_new, r_old, z_new, z_old, k0, k1,
     res[6] = others
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _excursion_rows(rows, radii, ref_pos, ref_rad, k0, k1, res):
-    """The two largest terms of :func:`max_pair_excursion` over rows k0 .. k1-1, into res[0], res[1]."""
-    top1 = -np.inf
-    top2 = -np.inf
-    for k in range(k0, k1):
-        dx = rows[k, 0] - ref_pos[k, 0]
-        dy = rows[k, 1] - ref_pos[k, 1]
-        dz = rows[k, 2] - ref_pos[k, 2]
-        top1, top2 = top_two(top1, top2, math.sqrt(dx * dx + dy * dy + dz * dz) + (radii[k] - ref_rad[k]))
-    res[0] = top1
-    res[1] = top2
-
-
 @njit(cache=True, nogil=True, parallel=True)
 def _moved_blocks(new, snap, work, order, dim, r_new, r_old, z_new, z_old, nblocks, res):
     bounds = _block_bounds(snap.shape[0], nblocks)
@@ -513,15 +528,10 @@ def _moved_blocks(new, snap, work, order, dim, r_new, r_old, z_new, z_old, nbloc
 @njit(cache=True, nogil=True, parallel=True)
 def _excursion_blocks(rows, radii, ref_pos, ref_rad, nblocks):
     bounds = _block_bounds(rows.shape[0], nblocks)
-    per = np.empty((nblocks, 2))
+    per = np.empty((nblocks, 3))
     for b in prange(nblocks):
-        _excursion_rows(rows, radii, ref_pos, ref_rad, bounds[b], bounds[b + 1], per[b])
-    top1 = -np.inf
-    top2 = -np.inf
-    for b in range(nblocks):  # the top two of the blocks' top twos: exact
-        top1, top2 = top_two(top1, top2, per[b, 0])
-        top1, top2 = top_two(top1, top2, per[b, 1])
-    return top1 + top2
+        per[b, 0], per[b, 1], per[b, 2] = excursion_rows(rows, radii, ref_pos, ref_rad, bounds[b], bounds[b + 1])
+    return merge_excursions(per)
 
 
 @njit(cache=True, nogil=True)
@@ -564,9 +574,7 @@ def moved_positions(
     if nblocks > 1:
         res[4] = _excursion_blocks(rows, radii, ref_pos, ref_rad, nblocks)
     else:
-        top = np.empty(2)
-        _excursion_rows(rows, radii, ref_pos, ref_rad, 0, n, top)
-        res[4] = top[0] + top[1]
+        res[4] = max_pair_excursion(rows, radii, ref_pos, ref_rad)
     res[5] = 1.0
 
 

@@ -39,7 +39,7 @@ from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 
-from .neighbors import min_image, top_two
+from .neighbors import excursion_term, min_image, top_two
 
 
 @intrinsic
@@ -193,20 +193,12 @@ def remove_vanished(vol, pos, radii_before, H, Hinv, ortho, removed, n_removed):
     return n_removed
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _buffer_excursion(k, pos, radii_before, ref_pos, ref_rad):
-    dx = pos[k, 0] - ref_pos[k, 0]
-    dy = pos[k, 1] - ref_pos[k, 1]
-    dz = pos[k, 2] - ref_pos[k, 2]
-    return math.sqrt(dx * dx + dy * dy + dz * dz) + (radii_before[k] - ref_rad[k])
-
-
 @njit(cache=True, nogil=True)
 def largest_buffer_excursion(pos, radii_before, ref_pos, ref_rad):
     """max_i |r_i - r_i^ref| + (a_i^before - a_i^ref): how far the list's buffer is used at (pos, a^before)."""
     top = -np.inf
     for i in range(pos.shape[0]):
-        e = _buffer_excursion(i, pos, radii_before, ref_pos, ref_rad)
+        e = excursion_term(pos, ref_pos, radii_before, ref_rad, i)
         if e > top:
             top = e
     return top
@@ -315,7 +307,7 @@ def remove_vanished_listed(
             e_max = largest_buffer_excursion(pos, radii_before, ref_pos, ref_rad)
         residual = vol[k]
         vol[k] = 0.0
-        if _buffer_excursion(k, pos, radii_before, ref_pos, ref_rad) + e_max <= r_buffer[0]:
+        if excursion_term(pos, ref_pos, radii_before, ref_rad, k) + e_max <= r_buffer[0]:
             touching = _listed_contacts(
                 k, vol, pos, radii_before, H, Hinv, ortho, offsets, partners, owner_start, owner_rows
             )

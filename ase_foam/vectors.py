@@ -20,7 +20,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .neighbors import _block_bounds, top_two
+from .neighbors import _block_bounds, excursion_term, merge_excursions, top_two
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -84,30 +84,25 @@ def move_blocks(pos, vel, dt, maxstep, radii, ref_pos, ref_rad, nblocks):
     """pos <- pos + capped dt v; returns the Verlet-list excursion of the new positions.
 
     The excursion is :func:`ase_foam.neighbors.max_pair_excursion`'s (the sum
-    of the two largest |r_i - r_i^ref| + a_i - a_i^ref), exactly.
+    of the two largest |r_i - r_i^ref| + a_i - a_i^ref, inf for a NaN state), exactly.
     """
     bounds = _block_bounds(pos.shape[0], nblocks)
-    tops = np.full((nblocks, 2), -np.inf)
+    per = np.empty((nblocks, 3))
     for k in prange(nblocks):
         t1 = -np.inf
         t2 = -np.inf
-        for i in range(bounds[k], bounds[k + 1]):
+        nan = False
+        for i in range(bounds[k], bounds[k + 1]):  # the move and the excursion in one sweep of the block
             sx, sy, sz = capped_step(vel, i, dt, maxstep)
             pos[i, 0] += sx
             pos[i, 1] += sy
             pos[i, 2] += sz
-            dx = pos[i, 0] - ref_pos[i, 0]
-            dy = pos[i, 1] - ref_pos[i, 1]
-            dz = pos[i, 2] - ref_pos[i, 2]
-            v = math.sqrt(dx * dx + dy * dy + dz * dz) + (radii[i] - ref_rad[i])
+            v = excursion_term(pos, ref_pos, radii, ref_rad, i)
             if v != v:
-                v = np.inf  # NaN state: force a rebuild; the caller checks finiteness
-            t1, t2 = top_two(t1, t2, v)
-        tops[k, 0] = t1
-        tops[k, 1] = t2
-    t1 = -np.inf
-    t2 = -np.inf
-    for k in range(nblocks):
-        t1, t2 = top_two(t1, t2, tops[k, 0])
-        t1, t2 = top_two(t1, t2, tops[k, 1])
-    return t1 + t2
+                nan = True
+            else:
+                t1, t2 = top_two(t1, t2, v)
+        per[k, 0] = t1
+        per[k, 1] = t2
+        per[k, 2] = nan
+    return merge_excursions(per)
