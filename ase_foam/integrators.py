@@ -58,7 +58,14 @@ from numba import njit, prange
 
 from . import kernels
 from .neighbors import excursion_term, max_image_contacts, rebuild, refresh, top_two
-from .ripening import apply_rate_law, list_owners, radii_from_volumes, radius_of_volume, remove_vanished_listed
+from .ripening import (
+    apply_rate_law,
+    list_owners,
+    radii_from_volumes,
+    radius_of_volume,
+    remove_candidates,
+    remove_vanished_listed,
+)
 
 EULER, HEUN, RK4, BS23, ROS1, ROS2 = 0, 1, 2, 3, 4, 5
 METHODS = {"euler": EULER, "heun": HEUN, "rk4": RK4, "bs23": BS23, "ros1": ROS1, "ros2": ROS2}
@@ -419,22 +426,26 @@ def _fused_eval(
 
 # per-block partial results of the Euler bubble pass (columns of ``part``)
 (
-    R_DOT, R_DN2, R_DP2, R_K2, R_MAXD2, R_SUMA, R_LIVE, R_TOP1, R_TOP2, R_E1, R_E2, R_EB, R_VANISHED,
-) = range(13)  # fmt: skip
-N_PART = 13
+    R_DOT, R_DN2, R_DP2, R_K2, R_MAXD2, R_SUMA, R_LIVE, R_TOP1, R_TOP2, R_E1, R_E2, R_EB, R_VANISHED, R_SUMV,
+) = range(14)  # fmt: skip
+N_PART = 14
+# rows per chunk of the passes' vectorised cube roots (two chunk buffers stay in L1)
+ROOT_CHUNK = 256
 
 
 @njit(cache=True, nogil=True, inline="always")
 def _euler_bubbles(
     i0, i1, h, pos, vol, radii, inv_a, kp0, kv0, dprev, rad_before, ref_pos, ref_rad, ripen, alpha, b_mf, inv_mean,
-    dim, out,
+    dim, gone, out,
 ):  # fmt: skip
     """The Euler step's pass over bubbles i0 .. i1-1: moves, volumes, radii and the partial diagnostics in ``out``.
 
     Applies the rate law, moves the bubbles, updates volumes and radii, and
     accumulates the divergence diagnostics (sums), the largest displacement,
     <a>'s sum and count, the top two radii and the top two Verlet-buffer
-    excursions of the new state, so no other O(N) sweep is needed.
+    excursions of the new state, so no other O(N) sweep is needed. For the
+    removals it also sums the live volume and writes the bubbles that
+    vanished to ``gone[i0:]``, their count in ``out[R_VANISHED]``.
     """
     dot = 0.0
     dn2 = 0.0
@@ -448,50 +459,65 @@ def _euler_bubbles(
     e1 = -np.inf
     e2 = -np.inf
     eb_max = -np.inf
-    vanished = False
-    for i in range(i0, i1):
-        kx = kp0[i, 0]
-        ky = kp0[i, 1]
-        kz = kp0[i, 2]
-        dx = h * kx
-        dy = h * ky
-        dz = h * kz
-        dot += dx * dprev[i, 0] + dy * dprev[i, 1] + dz * dprev[i, 2]
-        d2 = dx * dx + dy * dy + dz * dz
-        dn2 += d2
-        dp2 += dprev[i, 0] ** 2 + dprev[i, 1] ** 2 + dprev[i, 2] ** 2
-        k2 += kx * kx + ky * ky + kz * kz
-        if d2 > max_d2:
-            max_d2 = d2
-        dprev[i, 0] = dx
-        dprev[i, 1] = dy
-        dprev[i, 2] = dz
-        pos[i, 0] += dx
-        pos[i, 1] += dy
-        pos[i, 2] += dz
-        a = radii[i]
-        rad_before[i] = a
-        if ripen and a > 0.0:
-            dv = -alpha * (kv0[i] + b_mf * (1.0 - a * inv_mean))
-            v = vol[i] + h * dv
-            vol[i] = v
-            if v > 0.0:
-                a = radius_of_volume(v, dim)
-                inv_a[i] = 1.0 / a
-            else:
-                a = 0.0
-                inv_a[i] = 0.0
-                vanished = True
-            radii[i] = a
-        if a > 0.0:
-            sum_a += a
-            live += 1
-        top1, top2 = top_two(top1, top2, a)
-        e = excursion_term(pos, ref_pos, radii, ref_rad, i)  # radii[i] is a by now
-        eb = e + (rad_before[i] - a)  # the same with the radius before the step: the removal's contact test
-        if eb > eb_max:
-            eb_max = eb
-        e1, e2 = top_two(e1, e2, e)
+    n_gone = 0
+    sum_v = 0.0
+    new_vol = np.empty(ROOT_CHUNK)
+    new_rad = np.empty(ROOT_CHUNK)
+    for c0 in range(i0, i1, ROOT_CHUNK):
+        c1 = min(i1, c0 + ROOT_CHUNK)
+        if ripen:
+            # the rate law and the cube roots of a chunk first, in a loop without branches that LLVM
+            # vectorises: the root is ~20 dependent flops, the pass's largest cost when scalar
+            for i in range(c0, c1):
+                a = radii[i]
+                v = vol[i] + h * (-alpha * (kv0[i] + b_mf * (1.0 - a * inv_mean)))
+                v = v if a > 0.0 else vol[i]
+                new_vol[i - c0] = v
+                new_rad[i - c0] = radius_of_volume(v if v > 0.0 else 1.0, dim)
+        for i in range(c0, c1):
+            kx = kp0[i, 0]
+            ky = kp0[i, 1]
+            kz = kp0[i, 2]
+            dx = h * kx
+            dy = h * ky
+            dz = h * kz
+            dot += dx * dprev[i, 0] + dy * dprev[i, 1] + dz * dprev[i, 2]
+            d2 = dx * dx + dy * dy + dz * dz
+            dn2 += d2
+            dp2 += dprev[i, 0] ** 2 + dprev[i, 1] ** 2 + dprev[i, 2] ** 2
+            k2 += kx * kx + ky * ky + kz * kz
+            if d2 > max_d2:
+                max_d2 = d2
+            dprev[i, 0] = dx
+            dprev[i, 1] = dy
+            dprev[i, 2] = dz
+            pos[i, 0] += dx
+            pos[i, 1] += dy
+            pos[i, 2] += dz
+            a = radii[i]
+            rad_before[i] = a
+            if ripen and a > 0.0:
+                v = new_vol[i - c0]
+                vol[i] = v
+                if v > 0.0:
+                    a = new_rad[i - c0]
+                    inv_a[i] = 1.0 / a
+                    sum_v += v
+                else:
+                    a = 0.0
+                    inv_a[i] = 0.0
+                    gone[i0 + n_gone] = i
+                    n_gone += 1
+                radii[i] = a
+            if a > 0.0:
+                sum_a += a
+                live += 1
+            top1, top2 = top_two(top1, top2, a)
+            e = excursion_term(pos, ref_pos, radii, ref_rad, i)  # radii[i] is a by now
+            eb = e + (rad_before[i] - a)  # the same with the radius before the step: the removal's contact test
+            if eb > eb_max:
+                eb_max = eb
+            e1, e2 = top_two(e1, e2, e)
     out[R_DOT] = dot
     out[R_DN2] = dn2
     out[R_DP2] = dp2
@@ -504,20 +530,21 @@ def _euler_bubbles(
     out[R_E1] = e1
     out[R_E2] = e2
     out[R_EB] = eb_max
-    out[R_VANISHED] = 1.0 if vanished else 0.0
+    out[R_VANISHED] = n_gone
+    out[R_SUMV] = sum_v
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
 def _euler_bubbles_blocks(
     nblocks, h, pos, vol, radii, inv_a, kp0, kv0, dprev, rad_before, ref_pos, ref_rad, ripen, alpha, b_mf, inv_mean,
-    dim, part,
+    dim, gone, part,
 ):  # fmt: skip
     """:func:`_euler_bubbles` over the blocks of :func:`ase_foam.kernels.n_blocks`, one thread each."""
     n = pos.shape[0]
     for b in prange(nblocks):
         _euler_bubbles(
             (n * b) // nblocks, (n * (b + 1)) // nblocks, h, pos, vol, radii, inv_a, kp0, kv0, dprev, rad_before,
-            ref_pos, ref_rad, ripen, alpha, b_mf, inv_mean, dim, part[b],
+            ref_pos, ref_rad, ripen, alpha, b_mf, inv_mean, dim, gone, part[b],
         )  # fmt: skip
 
 
@@ -548,8 +575,24 @@ def _merge_blocks(part):
     return dot, dn2, dp2, k2, max_d2, sum_a, live, top1, top2, e1, e2, eb_max, vanished
 
 
+@njit(cache=True, nogil=True)
+def _gone_of_blocks(part, gone, n):
+    """The vanished bubbles of the blocks' ``gone[i0_b:]`` runs packed to the front of ``gone`` (ascending), their
+    count, and the live volume (summed in block order)."""
+    nblocks = part.shape[0]
+    m = 0
+    live_volume = 0.0
+    for b in range(nblocks):
+        i0 = (n * b) // nblocks
+        for q in range(int(part[b, R_VANISHED])):
+            gone[m] = gone[i0 + q]  # m <= i0 + q: packing forward never overwrites an unread entry
+            m += 1
+        live_volume += part[b, R_SUMV]
+    return m, live_volume
+
+
 @njit(cache=True, nogil=True, inline="always")
-def _radii_rows(i0, i1, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, out):
+def _radii_rows(i0, i1, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, factor, out):
     """Rows i0 .. i1-1 of :func:`_radii_refresh`: out = (sum of live a, live count, top two a, top two excursions, NaN)."""
     total = 0.0
     live = 0
@@ -558,24 +601,32 @@ def _radii_rows(i0, i1, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volu
     e1 = -np.inf
     e2 = -np.inf
     nan = 0.0
-    for i in range(i0, i1):
-        if from_volumes:
-            v = vol[i]
-            if v > 0.0:
-                a = radius_of_volume(v, dim)
-                total += a
-                live += 1
+    roots = np.empty(ROOT_CHUNK)
+    for c0 in range(i0, i1, ROOT_CHUNK):
+        c1 = min(i1, c0 + ROOT_CHUNK)
+        if from_volumes:  # the chunk's volumes and roots first, vectorised (see _euler_bubbles)
+            for i in range(c0, c1):
+                v = vol[i]
+                v = v * factor if v > 0.0 else v
+                vol[i] = v
+                roots[i - c0] = radius_of_volume(v if v > 0.0 else 1.0, dim)
+        for i in range(c0, c1):
+            if from_volumes:
+                if vol[i] > 0.0:
+                    a = roots[i - c0]
+                    total += a
+                    live += 1
+                else:
+                    a = 0.0
+                radii[i] = a
             else:
-                a = 0.0
-            radii[i] = a
-        else:
-            a = radii[i]
-        inv_a[i] = 1.0 / a if a > 0.0 else 0.0
-        top1, top2 = top_two(top1, top2, a)
-        e = excursion_term(pos, ref_pos, radii, ref_rad, i)  # radii[i] is a by now
-        if e != e:
-            nan = 1.0
-        e1, e2 = top_two(e1, e2, e)
+                a = radii[i]
+            inv_a[i] = 1.0 / a if a > 0.0 else 0.0
+            top1, top2 = top_two(top1, top2, a)
+            e = excursion_term(pos, ref_pos, radii, ref_rad, i)  # radii[i] is a by now
+            if e != e:
+                nan = 1.0
+            e1, e2 = top_two(e1, e2, e)
     out[0] = total
     out[1] = live
     out[2] = top1
@@ -585,20 +636,24 @@ def _radii_rows(i0, i1, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volu
     out[6] = nan
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _radii_blocks(nblocks, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, part):
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def _radii_blocks(nblocks, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, factor, part):
     n = pos.shape[0]
     for b in prange(nblocks):
         _radii_rows(
             (n * b) // nblocks, (n * (b + 1)) // nblocks, vol, radii, inv_a, pos, ref_pos, ref_rad, dim,
-            from_volumes, part[b],
+            from_volumes, factor, part[b],
         )  # fmt: skip
 
 
-@njit(cache=True, nogil=True)
-def _radii_refresh(vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, part):
+@njit(cache=True, nogil=True, error_model="numpy")
+def _radii_refresh(vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, factor, part):
     """Radii from volumes (if ``from_volumes``), 1/a, <a> of the live bubbles, the top two radii and the
     Verlet-buffer excursion, in one pass over the blocks of :func:`ase_foam.kernels.n_blocks`.
+
+    With ``from_volumes``, every live volume is first multiplied by ``factor``
+    (the rattlers' share of a removal, :func:`ase_foam.ripening.remove_candidates`;
+    1 leaves them as they are).
 
     One block: the same values as :func:`ase_foam.ripening.radii_from_volumes`,
     :func:`ase_foam.kernels.inverse_radii` and
@@ -606,9 +661,9 @@ def _radii_refresh(vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, 
     """
     nblocks = part.shape[0]
     if nblocks == 1:
-        _radii_rows(0, pos.shape[0], vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, part[0])
+        _radii_rows(0, pos.shape[0], vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, factor, part[0])
     else:
-        _radii_blocks(nblocks, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, part)
+        _radii_blocks(nblocks, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, factor, part)
     total = 0.0
     live = 0
     top1 = top2 = 0.0
@@ -627,7 +682,7 @@ def _radii_refresh(vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, 
     return mean, top1, top2, excursion
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _euler_loop(
     pos,
     vol,
@@ -678,9 +733,10 @@ def _euler_loop(
     nblocks = kernels.n_blocks(n)  # the force loops' blocks: results do not depend on the thread count
     part = np.zeros((nblocks, N_PART))
     inv_a = np.empty(n)
+    gone = np.empty(n, dtype=np.int64)  # the bubbles that vanished in a step, from the bubble pass
     # radii and <a> from the volumes at every entry (the caller may have changed volumes), 1/a
     # and the list's excursion: the same pass, in the same blocks, as after a removal below
-    mean_a, _, _, excursion = _radii_refresh(vol, radii, inv_a, pos, ref_pos, ref_rad, dim, ripen, part)
+    mean_a, _, _, excursion = _radii_refresh(vol, radii, inv_a, pos, ref_pos, ref_rad, dim, ripen, 1.0, part)
     if ripen:
         fs[F_MEANA] = mean_a
     owner_start = np.empty(0, dtype=np.int64)  # the list's transpose, built at the first removal after a build
@@ -705,12 +761,12 @@ def _euler_loop(
         if nblocks == 1:
             _euler_bubbles(
                 0, n, h, pos, vol, radii, inv_a, kp0, kv0, dprev, rad_before, ref_pos, ref_rad, ripen, alpha, b_mf,
-                inv_mean, dim, part[0],
+                inv_mean, dim, gone, part[0],
             )  # fmt: skip
         else:
             _euler_bubbles_blocks(
                 nblocks, h, pos, vol, radii, inv_a, kp0, kv0, dprev, rad_before, ref_pos, ref_rad, ripen, alpha,
-                b_mf, inv_mean, dim, part,
+                b_mf, inv_mean, dim, gone, part,
             )  # fmt: skip
         dot, dn2, dp2, k2, max_d2, sum_a, live, top1, top2, e1, e2, eb_max, vanished = _merge_blocks(part)
         excursion = e1 + e2 if n > 1 else -np.inf
@@ -734,13 +790,15 @@ def _euler_loop(
             if owners_of_build != cnt[C_BUILDS]:  # the list changed: its transpose, once per build
                 owner_start, owner_rows = list_owners(offsets, partners)
                 owners_of_build = cnt[C_BUILDS]
-            n_removed, d_radii, everyone = remove_vanished_listed(
+            n_gone, live_volume = _gone_of_blocks(part, gone, n)
+            n_removed, d_radii, everyone, factor = remove_candidates(
                 vol, pos, rad_before, radii, inv_a, dim, H, Hinv, ortho, offsets, partners, owner_start, owner_rows,
-                ref_pos, ref_rad, r_buffer, eb_max, removed, rem_info, n_removed, fs[F_T], steps,
+                ref_pos, ref_rad, r_buffer, eb_max, gone, n_gone, live_volume, removed, rem_info, n_removed, fs[F_T],
+                steps,
             )  # fmt: skip
-            if everyone:
+            if everyone:  # the rattlers' factor applied in the radius pass
                 mean_a, top1, top2, excursion = _radii_refresh(
-                    vol, radii, inv_a, pos, ref_pos, ref_rad, dim, True, part
+                    vol, radii, inv_a, pos, ref_pos, ref_rad, dim, True, factor, part
                 )
                 fs[F_MEANA] = mean_a
             elif live > 0:

@@ -265,6 +265,96 @@ def _listed_contacts(k, vol, pos, radii_before, H, Hinv, ortho, offsets, partner
 
 
 @njit(cache=True, nogil=True)
+def remove_candidates(
+    vol, pos, radii_before, radii, inv_a, dim, H, Hinv, ortho, offsets, partners, owner_start, owner_rows,
+    ref_pos, ref_rad, r_buffer, e_max, candidates, n_candidates, live_volume, removed, rem_info, n_removed, t, step,
+):  # fmt: skip
+    """The removals of :func:`remove_vanished_listed` among ``candidates[:n_candidates]``, leaving the rattlers' scaling to the caller.
+
+    ``candidates``: ascending indices that hold every vanished bubble (the
+    integrators' bubble pass records those that vanished in its step);
+    ``n_candidates < 0`` scans every bubble. ``live_volume``: the summed
+    volume of the live bubbles before any removal (NaN: summed here when a
+    rattler needs it); the contacts' shares, which move each residual
+    between live bubbles, are accounted on it. Returns (the new count, the
+    sum of the radius changes, whether every volume changes, the factor
+    every live volume is to be multiplied by: 1 without rattlers). The
+    caller applies the factor (:func:`scale_live`, or in its radius pass).
+    """
+    n = vol.shape[0]
+    d_radii = 0.0
+    everyone = False
+    rattlers = np.empty(0)
+    n_rattlers = 0
+    shared = 0.0  # the residuals taken from live bubbles so far: live_volume + shared is the live volume
+    m_end = n if n_candidates < 0 else n_candidates
+    for m in range(m_end):
+        k = m if n_candidates < 0 else candidates[m]
+        if vol[k] > 0.0 or radii_before[k] <= 0.0:
+            continue
+        if e_max != e_max:
+            e_max = largest_buffer_excursion(pos, radii_before, ref_pos, ref_rad)
+        residual = vol[k]
+        vol[k] = 0.0
+        if excursion_term(pos, ref_pos, radii_before, ref_rad, k) + e_max <= r_buffer[0]:
+            touching = _listed_contacts(
+                k, vol, pos, radii_before, H, Hinv, ortho, offsets, partners, owner_start, owner_rows
+            )
+            share = 0.0
+            for i in touching:
+                share += vol[i]
+            if share > 0.0:
+                for i in touching:
+                    vol[i] += residual * vol[i] / share
+                    a = radius_of_volume(vol[i], dim) if vol[i] > 0.0 else 0.0
+                    d_radii += a - radii[i]
+                    radii[i] = a
+                    if inv_a.shape[0] == n:
+                        inv_a[i] = 1.0 / a if a > 0.0 else 0.0
+                shared += residual
+            else:
+                if n_rattlers == rattlers.shape[0]:
+                    grown = np.empty(max(8, 2 * n_rattlers))
+                    grown[:n_rattlers] = rattlers[:n_rattlers]
+                    rattlers = grown
+                rattlers[n_rattlers] = residual
+                n_rattlers += 1
+        else:
+            _share_with_contacts(k, vol, pos, radii_before, H, Hinv, ortho, residual)
+            shared += residual
+            everyone = True
+        if n_removed < removed.shape[0]:
+            removed[n_removed] = k
+            rem_info[n_removed, 0] = t
+            rem_info[n_removed, 1] = radii_before[k]
+            rem_info[n_removed, 2] = step
+        n_removed += 1
+    factor = 1.0
+    if n_rattlers:  # (live_volume > 0 while any bubble lives)
+        if live_volume != live_volume:
+            live_volume = 0.0
+            for i in range(n):
+                if vol[i] > 0.0:
+                    live_volume += vol[i]
+        else:
+            live_volume += shared
+        for m in range(n_rattlers):
+            if live_volume > 0.0:
+                factor *= 1.0 + rattlers[m] / live_volume
+                live_volume += rattlers[m]
+        everyone = True
+    return n_removed, d_radii, everyone, factor
+
+
+@njit(cache=True, nogil=True)
+def scale_live(vol, factor):
+    """Multiply every live (positive) volume by ``factor``: the rattlers' share of :func:`remove_candidates`."""
+    for i in range(vol.shape[0]):
+        if vol[i] > 0.0:
+            vol[i] *= factor
+
+
+@njit(cache=True, nogil=True)
 def remove_vanished_listed(
     vol, pos, radii_before, radii, inv_a, dim, H, Hinv, ortho, offsets, partners, owner_start, owner_rows,
     ref_pos, ref_rad, r_buffer, e_max, removed, rem_info, n_removed, t, step,
@@ -295,61 +385,10 @@ def remove_vanished_listed(
     capacity; the sum of the radius changes; whether every volume changed, so
     that the caller recomputes all radii).
     """
-    n = vol.shape[0]
-    d_radii = 0.0
-    everyone = False
-    rattlers = np.empty(0)
-    n_rattlers = 0
-    for k in range(n):
-        if vol[k] > 0.0 or radii_before[k] <= 0.0:
-            continue
-        if e_max != e_max:
-            e_max = largest_buffer_excursion(pos, radii_before, ref_pos, ref_rad)
-        residual = vol[k]
-        vol[k] = 0.0
-        if excursion_term(pos, ref_pos, radii_before, ref_rad, k) + e_max <= r_buffer[0]:
-            touching = _listed_contacts(
-                k, vol, pos, radii_before, H, Hinv, ortho, offsets, partners, owner_start, owner_rows
-            )
-            share = 0.0
-            for i in touching:
-                share += vol[i]
-            if share > 0.0:
-                for i in touching:
-                    vol[i] += residual * vol[i] / share
-                    a = radius_of_volume(vol[i], dim) if vol[i] > 0.0 else 0.0
-                    d_radii += a - radii[i]
-                    radii[i] = a
-                    if inv_a.shape[0] == n:
-                        inv_a[i] = 1.0 / a if a > 0.0 else 0.0
-            else:
-                if n_rattlers == rattlers.shape[0]:
-                    grown = np.empty(max(8, 2 * n_rattlers))
-                    grown[:n_rattlers] = rattlers[:n_rattlers]
-                    rattlers = grown
-                rattlers[n_rattlers] = residual
-                n_rattlers += 1
-        else:
-            _share_with_contacts(k, vol, pos, radii_before, H, Hinv, ortho, residual)
-            everyone = True
-        if n_removed < removed.shape[0]:
-            removed[n_removed] = k
-            rem_info[n_removed, 0] = t
-            rem_info[n_removed, 1] = radii_before[k]
-            rem_info[n_removed, 2] = step
-        n_removed += 1
-    if n_rattlers:  # (live_volume > 0 while any bubble lives)
-        live_volume = 0.0
-        for i in range(n):
-            if vol[i] > 0.0:
-                live_volume += vol[i]
-        factor = 1.0
-        for m in range(n_rattlers):
-            if live_volume > 0.0:
-                factor *= 1.0 + rattlers[m] / live_volume
-                live_volume += rattlers[m]
-        for i in range(n):
-            if vol[i] > 0.0:
-                vol[i] *= factor
-        everyone = True
+    n_removed, d_radii, everyone, factor = remove_candidates(
+        vol, pos, radii_before, radii, inv_a, dim, H, Hinv, ortho, offsets, partners, owner_start, owner_rows,
+        ref_pos, ref_rad, r_buffer, e_max, owner_start[:0], -1, np.nan, removed, rem_info, n_removed, t, step,
+    )  # fmt: skip
+    if factor != 1.0:
+        scale_live(vol, factor)
     return n_removed, d_radii, everyone

@@ -36,6 +36,23 @@ def _vanishing_state(dim, seed, moved=0.0):
     return box, pos, radii, vol, nl, gone
 
 
+def _with_rattlers(box, pos, radii, vol, gone, count):
+    """``count`` of the vanishing bubbles replaced by rattlers: bubbles whose centre no other covers, shrunk to
+    a = 1e-7 at the last state, so that they touch nothing."""
+    d = pos[:, None, :] - pos[None, :, :]
+    lengths = np.diag(box.H)
+    d -= lengths * np.rint(d / lengths)
+    gap = np.linalg.norm(d, axis=2) - radii[None, :]
+    np.fill_diagonal(gap, np.inf)
+    free = np.setdiff1d(np.flatnonzero(gap.min(axis=1) > 1e-6), gone)
+    radii, vol, gone = radii.copy(), vol.copy(), gone.copy()
+    vol[gone[:count]] = -vol[gone[:count]]  # back to live
+    gone[:count] = free[:count]
+    radii[gone[:count]] = 1e-7
+    vol[gone[:count]] = -1e-8 * vol[gone[:count]]
+    return radii, vol, gone
+
+
 def _remove_both(box, pos, radii, vol, nl, dim=3):
     brute, listed = vol.copy(), vol.copy()
     rec_b = np.zeros(16, dtype=np.int64)
@@ -85,8 +102,7 @@ def test_listed_removal_equals_the_search_of_every_bubble(dim, moved):
 @pytest.mark.parametrize("dim", [3, 2])
 def test_rattlers_of_one_step_share_their_residuals_with_all_in_one_pass(dim):
     box, pos, radii, vol, nl, gone = _vanishing_state(dim, seed=5)
-    radii = radii.copy()
-    radii[gone[:3]] = 1e-7  # three of them touch nothing: rattlers
+    radii, vol, gone = _with_rattlers(box, pos, radii, vol, gone, 3)  # three of them touch nothing
     brute, listed, rec_b, rec_l, _ = _remove_both(box, pos, radii, vol, nl, dim)
     assert np.array_equal(rec_b, rec_l)
     assert np.all(listed[gone] == 0.0)
@@ -175,3 +191,43 @@ def test_cube_root_is_within_one_ulp_of_the_exact_root():
     err = np.abs(got.astype(np.longdouble) - ref) / np.spacing(got).astype(np.longdouble)
     assert float(err.max()) <= 1.0
     assert np.array_equal(roots(np.array([1.0, 8.0, 27.0, 2.0**-300 * 8])), [1.0, 2.0, 3.0, 2.0**-100 * 2])
+
+
+@pytest.mark.parametrize("dim", [3, 2])
+def test_removal_among_the_steps_candidates_is_the_scans(dim):
+    """The Euler loop hands over the bubbles that vanished in its step and the live volume it summed: the
+    same removals and volumes as the scan of every bubble, with the rattlers' factor applied by the caller."""
+    from ase_foam.ripening import remove_candidates, scale_live
+
+    box, pos, radii, vol, nl, gone = _vanishing_state(dim, seed=5)
+    radii, vol, gone = _with_rattlers(box, pos, radii, vol, gone, 2)  # two rattlers, three with contacts
+    vol[gone] *= 3e7  # overshoots of 30% of a volume: the contacts' shares weigh in the live volume
+    scanned = vol.copy()
+    rec_s, info_s = np.zeros(16, dtype=np.int64), np.zeros((16, 3))
+    owners = list_owners(nl.offsets, nl.partners)
+    args = (nl.offsets, nl.partners, *owners, nl.ref_positions, nl.ref_radii, nl._r_buffer, np.nan)
+    geometry = (dim, box.H, box.Hinv, box.ortho)
+    ns, _, _ = remove_vanished_listed(
+        scanned, pos, radii, radii.copy(), 1.0 / radii, *geometry, *args, rec_s, info_s, 0, 1.0, 3
+    )
+
+    def among(candidates):
+        listed = vol.copy()
+        rec, info = np.zeros(16, dtype=np.int64), np.zeros((16, 3))
+        cands = np.sort(candidates).astype(np.int64)
+        m, _, everyone, factor = remove_candidates(
+            listed, pos, radii, radii.copy(), 1.0 / radii, *geometry, *args, cands, len(cands),
+            vol[vol > 0].sum(), rec, info, 0, 1.0, 3,
+        )  # fmt: skip
+        assert everyone and factor < 1.0  # the rattlers' residuals are negative
+        scale_live(listed, factor)
+        return listed, rec[:m]
+
+    listed, rec = among(gone)
+    assert np.array_equal(rec, rec_s[:ns]) and sorted(rec) == sorted(gone)
+    live = listed > 0
+    assert np.array_equal(live, scanned > 0)
+    assert np.abs(listed[live] / scanned[live] - 1).max() < 1e-15
+    # only the candidates are looked at: a vanished bubble left out stays
+    listed, rec = among(gone[1:])
+    assert sorted(rec) == sorted(gone[1:]) and listed[gone[0]] < 0.0

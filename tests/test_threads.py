@@ -169,3 +169,28 @@ def test_positions_only_calls_in_blocks_are_the_general_paths(big_foam):
     fast.arrays["radii"][k] *= 1.1  # a radius changed in place
     ref.arrays["radii"][k] *= 1.1
     assert np.array_equal(fast.get_forces(), ref.get_forces()) and not np.array_equal(fast.get_forces(), before)
+
+
+def test_blocked_euler_with_removals_follows_the_generic_path(big_foam, monkeypatch):
+    """The fused Euler loop in two blocks (vanished bubbles and live volume from its bubble pass) against the
+    generic explicit path run with Euler's tableau (its own rate law, scan for vanished bubbles, radius pass)."""
+    from ase_foam import integrators
+
+    def run(generic):
+        a = _copy(big_foam, 2)
+        if generic:
+            monkeypatch.setitem(integrators.METHODS, "euler", integrators.HEUN)
+        dyn = RipeningDynamics(a, xi=0.01, dt=1e-3, alpha=0.5, stability="ignore")
+        dyn.run(40)
+        monkeypatch.undo()
+        return a, dyn
+
+    fused, dyn = run(False)
+    generic, ref = run(True)
+    ids = [r[1] for r in dyn.removals]
+    assert len(ids) > 100 and min(ids) < len(big_foam) // 2 < max(ids)  # in both blocks
+    assert [r[:2] for r in dyn.removals] == [r[:2] for r in ref.removals]
+    np.testing.assert_allclose([r[2] for r in dyn.removals], [r[2] for r in ref.removals], rtol=0, atol=1e-12)
+    assert np.abs(fused.positions - generic.positions).max() < 1e-12
+    np.testing.assert_allclose(fused.arrays["radii"], generic.arrays["radii"], rtol=1e-10)
+    assert dyn.vol.sum() == pytest.approx(ref.vol.sum(), rel=1e-13)
