@@ -57,7 +57,7 @@ import numpy as np
 from numba import njit, prange
 
 from . import kernels
-from .neighbors import excursion_term, max_image_contacts, rebuild, refresh, top_two
+from .neighbors import _BOUND_SLACK, excursion_rows, excursion_term, max_image_contacts, rebuild, refresh, top_two
 from .ripening import (
     apply_rate_law,
     list_owners,
@@ -400,18 +400,26 @@ def _unstable(dot, dn2, dp2, k2, h, prm, fs, cnt):
 @njit(cache=True, nogil=True, inline="always")
 def _fused_eval(
     pos, radii, inv_a, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer,
-    offsets, partners, excursion, eps, xi, ripen, kp0, kv0, fs, cnt, status,
+    offsets, partners, e_top, excursion, per, eps, xi, ripen, kp0, kv0, fs, cnt, status,
 ):  # fmt: skip
     """The fused loop's k1 at the current state: kp0 <- F/xi, kv0 <- pair flux; list rebuilt if stale.
 
-    ``excursion`` is the Verlet-buffer excursion the bubble pass measured for this state, so no
-    separate sweep decides the rebuild. Returns (offsets, partners).
+    ``e_top`` and ``excursion`` are upper bounds on the largest Verlet-buffer
+    excursion term and on the excursion (the sum of the two largest) at this
+    state (:func:`_bounds_after_step`). Only when the bound reaches the
+    buffer are both computed exactly, and the list is rebuilt only if the
+    exact excursion exceeds the buffer: the rebuilds of the exact test, with
+    no sweep for it in most steps. Returns (offsets, partners, e_top,
+    excursion), the bounds exact where computed, 0 after a rebuild.
     """
+    if excursion + _BOUND_SLACK * (abs(excursion) + r_buffer[0]) > r_buffer[0]:
+        e_top, excursion = _exact_excursion(pos, radii, ref_pos, ref_rad, per)
     if excursion > r_buffer[0]:
         offsets, partners, _ = rebuild(
             pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, partners
         )
         cnt[C_BUILDS] += 1
+        e_top = excursion = 0.0  # the reference is this state
     cnt[C_EVALS] += 1
     if ripen:
         fs[F_ENERGY] = kernels.forces_flux(
@@ -421,14 +429,56 @@ def _fused_eval(
         fs[F_ENERGY] = kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps / xi, kp0, status) * xi
         kv0[:] = 0.0
     cnt[C_HAVEK1] = 1
-    return offsets, partners
+    return offsets, partners, e_top, excursion
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _excursion_blocks(nblocks, pos, radii, ref_pos, ref_rad, per):
+    n = pos.shape[0]
+    for b in prange(nblocks):
+        per[b, 0], per[b, 1], per[b, 2] = excursion_rows(
+            pos, radii, ref_pos, ref_rad, (n * b) // nblocks, (n * (b + 1)) // nblocks
+        )
+
+
+@njit(cache=True, nogil=True)
+def _exact_excursion(pos, radii, ref_pos, ref_rad, per):
+    """(the largest excursion term, the excursion) at this state, over the blocks of ``per`` (inf, inf if NaN)."""
+    nblocks = per.shape[0]
+    if nblocks == 1:
+        per[0, 0], per[0, 1], per[0, 2] = excursion_rows(pos, radii, ref_pos, ref_rad, 0, pos.shape[0])
+    else:
+        _excursion_blocks(nblocks, pos, radii, ref_pos, ref_rad, per)
+    e1 = e2 = -np.inf
+    for b in range(nblocks):
+        if per[b, 2]:
+            return np.inf, np.inf
+        e1, e2 = top_two(e1, e2, per[b, 0])
+        e1, e2 = top_two(e1, e2, per[b, 1])
+    return e1, e1 + e2
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _bounds_after_step(e_top, excursion, max_d2, max_da):
+    """Bounds on the excursion terms after an Euler step from bounds before it.
+
+    Bubble i's term e_i = |r_i - r_i^ref| + (a_i - a_i^ref) grows in a step
+    by at most |d_i| + (a_i^new - a_i) (the triangle inequality), so the
+    largest term and the sum of the two largest grow by at most once and
+    twice max |d| + max da. The removals' contact test needs the terms at
+    the new positions with the radii before the step: at most e_top + max |d|.
+    Returns (e_top, excursion, that bound).
+    """
+    d = math.sqrt(max_d2)
+    grow = d + max_da
+    return e_top + grow, excursion + 2.0 * grow, e_top + d
 
 
 # per-block partial results of the Euler bubble pass (columns of ``part``)
 (
-    R_DOT, R_DN2, R_DP2, R_K2, R_MAXD2, R_SUMA, R_LIVE, R_TOP1, R_TOP2, R_E1, R_E2, R_EB, R_VANISHED, R_SUMV,
-) = range(14)  # fmt: skip
-N_PART = 14
+    R_DOT, R_DN2, R_DP2, R_K2, R_MAXD2, R_SUMA, R_LIVE, R_TOP1, R_TOP2, R_MAXDA, R_VANISHED, R_SUMV,
+) = range(12)  # fmt: skip
+N_PART = 12
 # rows per chunk of the passes' vectorised cube roots (two chunk buffers stay in L1)
 ROOT_CHUNK = 256
 
@@ -441,11 +491,12 @@ def _euler_bubbles(
     """The Euler step's pass over bubbles i0 .. i1-1: moves, volumes, radii and the partial diagnostics in ``out``.
 
     Applies the rate law, moves the bubbles, updates volumes and radii, and
-    accumulates the divergence diagnostics (sums), the largest displacement,
-    <a>'s sum and count, the top two radii and the top two Verlet-buffer
-    excursions of the new state, so no other O(N) sweep is needed. For the
-    removals it also sums the live volume and writes the bubbles that
-    vanished to ``gone[i0:]``, their count in ``out[R_VANISHED]``.
+    accumulates the divergence diagnostics (sums), the largest displacement
+    and radius growth (which bound the Verlet-buffer excursion of the new
+    state, see :func:`_bounds_after_step`), <a>'s sum and count and the top
+    two radii, so no other O(N) sweep is needed. For the removals it also
+    sums the live volume and writes the bubbles that vanished to
+    ``gone[i0:]``, their count in ``out[R_VANISHED]``.
     """
     dot = 0.0
     dn2 = 0.0
@@ -456,9 +507,7 @@ def _euler_bubbles(
     live = 0
     top1 = 0.0
     top2 = 0.0
-    e1 = -np.inf
-    e2 = -np.inf
-    eb_max = -np.inf
+    max_da = -np.inf
     n_gone = 0
     sum_v = 0.0
     new_vol = np.empty(ROOT_CHUNK)
@@ -513,11 +562,9 @@ def _euler_bubbles(
                 sum_a += a
                 live += 1
             top1, top2 = top_two(top1, top2, a)
-            e = excursion_term(pos, ref_pos, radii, ref_rad, i)  # radii[i] is a by now
-            eb = e + (rad_before[i] - a)  # the same with the radius before the step: the removal's contact test
-            if eb > eb_max:
-                eb_max = eb
-            e1, e2 = top_two(e1, e2, e)
+            da = a - rad_before[i]
+            if da > max_da:
+                max_da = da
     out[R_DOT] = dot
     out[R_DN2] = dn2
     out[R_DP2] = dp2
@@ -527,9 +574,7 @@ def _euler_bubbles(
     out[R_LIVE] = live
     out[R_TOP1] = top1
     out[R_TOP2] = top2
-    out[R_E1] = e1
-    out[R_E2] = e2
-    out[R_EB] = eb_max
+    out[R_MAXDA] = max_da
     out[R_VANISHED] = n_gone
     out[R_SUMV] = sum_v
 
@@ -555,7 +600,7 @@ def _merge_blocks(part):
     max_d2 = 0.0
     live = 0
     top1 = top2 = 0.0
-    e1 = e2 = eb_max = -np.inf
+    max_da = -np.inf
     vanished = False
     for b in range(part.shape[0]):
         dot += part[b, R_DOT]
@@ -568,11 +613,9 @@ def _merge_blocks(part):
             max_d2 = part[b, R_MAXD2]
         top1, top2 = top_two(top1, top2, part[b, R_TOP1])
         top1, top2 = top_two(top1, top2, part[b, R_TOP2])
-        e1, e2 = top_two(e1, e2, part[b, R_E1])
-        e1, e2 = top_two(e1, e2, part[b, R_E2])
-        eb_max = max(eb_max, part[b, R_EB])
+        max_da = max(max_da, part[b, R_MAXDA])
         vanished = vanished or part[b, R_VANISHED] > 0.0
-    return dot, dn2, dp2, k2, max_d2, sum_a, live, top1, top2, e1, e2, eb_max, vanished
+    return dot, dn2, dp2, k2, max_d2, sum_a, live, top1, top2, max_da, vanished
 
 
 @njit(cache=True, nogil=True)
@@ -657,7 +700,8 @@ def _radii_refresh(vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, 
 
     One block: the same values as :func:`ase_foam.ripening.radii_from_volumes`,
     :func:`ase_foam.kernels.inverse_radii` and
-    :func:`ase_foam.neighbors.max_pair_excursion` in turn. Returns (<a>, top1, top2, excursion).
+    :func:`ase_foam.neighbors.max_pair_excursion` in turn. Returns (<a>, top1, top2, the largest
+    excursion term, the excursion: the sum of the two largest).
     """
     nblocks = part.shape[0]
     if nblocks == 1:
@@ -678,8 +722,9 @@ def _radii_refresh(vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, 
         e1, e2 = top_two(e1, e2, part[b, 5])
         nan = nan or part[b, 6] > 0.0
     mean = total / live if live > 0 else 0.0
-    excursion = np.inf if nan else e1 + e2
-    return mean, top1, top2, excursion
+    if nan:
+        return mean, top1, top2, np.inf, np.inf
+    return mean, top1, top2, e1, e1 + e2
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -714,8 +759,8 @@ def _euler_loop(
 
     The bubble pass (:func:`_euler_bubbles`) applies the rate law, moves the
     bubbles, updates volumes and radii, accumulates the divergence diagnostics
-    and the Verlet-buffer excursion of the new state, so no other O(N) sweep
-    is needed; from N = 2 * BLOCK_ROWS on it runs in the force loops' blocks,
+    and what bounds the Verlet-buffer excursion of the new state, so no other
+    O(N) sweep is needed; from N = 2 * BLOCK_ROWS on it runs in the force loops' blocks,
     one thread each, its sums merged in block order (thread-count independent).
     Same arithmetic as the generic path; ``kv0`` holds the *pair* flux here.
     """
@@ -734,9 +779,10 @@ def _euler_loop(
     part = np.zeros((nblocks, N_PART))
     inv_a = np.empty(n)
     gone = np.empty(n, dtype=np.int64)  # the bubbles that vanished in a step, from the bubble pass
+    per = np.empty((nblocks, 3))  # the blocks' excursion terms, when the bounds reach the buffer
     # radii and <a> from the volumes at every entry (the caller may have changed volumes), 1/a
     # and the list's excursion: the same pass, in the same blocks, as after a removal below
-    mean_a, _, _, excursion = _radii_refresh(vol, radii, inv_a, pos, ref_pos, ref_rad, dim, ripen, 1.0, part)
+    mean_a, _, _, e_top, excursion = _radii_refresh(vol, radii, inv_a, pos, ref_pos, ref_rad, dim, ripen, 1.0, part)
     if ripen:
         fs[F_MEANA] = mean_a
     owner_start = np.empty(0, dtype=np.int64)  # the list's transpose, built at the first removal after a build
@@ -744,9 +790,9 @@ def _euler_loop(
     owners_of_build = -1
     while True:
         if cnt[C_HAVEK1] == 0:
-            offsets, partners = _fused_eval(
+            offsets, partners, e_top, excursion = _fused_eval(
                 pos, radii, inv_a, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer,
-                offsets, partners, excursion, eps, xi, ripen, kp0, kv0, fs, cnt, status,
+                offsets, partners, e_top, excursion, per, eps, xi, ripen, kp0, kv0, fs, cnt, status,
             )  # fmt: skip
             if status[0] >= 0:
                 stop = COINCIDENT
@@ -768,17 +814,15 @@ def _euler_loop(
                 nblocks, h, pos, vol, radii, inv_a, kp0, kv0, dprev, rad_before, ref_pos, ref_rad, ripen, alpha,
                 b_mf, inv_mean, dim, gone, part,
             )  # fmt: skip
-        dot, dn2, dp2, k2, max_d2, sum_a, live, top1, top2, e1, e2, eb_max, vanished = _merge_blocks(part)
-        excursion = e1 + e2 if n > 1 else -np.inf
-        if not (excursion == excursion):
-            excursion = np.inf
+        dot, dn2, dp2, k2, max_d2, sum_a, live, top1, top2, max_da, vanished = _merge_blocks(part)
+        e_top, excursion, e_removal = _bounds_after_step(e_top, excursion, max_d2, max_da)
         fs[F_T] += h
         steps += 1
         cnt[C_ACCEPTED] += 1
         cnt[C_HAVEK1] = 0
         if live > 0:
             fs[F_MEANA] = sum_a / live
-        if not math.isfinite(max_d2) or math.sqrt(max_d2) > max_disp * mean_a:
+        if not math.isfinite(dn2) or math.sqrt(max_d2) > max_disp * mean_a:  # (a NaN d2 leaves max_d2 alone)
             stop = DIVERGED
             break
         if _unstable(dot, dn2, dp2, k2, h, prm, fs, cnt):
@@ -791,13 +835,17 @@ def _euler_loop(
                 owner_start, owner_rows = list_owners(offsets, partners)
                 owners_of_build = cnt[C_BUILDS]
             n_gone, live_volume = _gone_of_blocks(part, gone, n)
+            # the contact test takes the list where e_k + max_i e_i <= r_buffer: with the bound
+            # where twice the bound passes (then every k passes, as with the exact maximum), else exact
+            if 2.0 * e_removal + _BOUND_SLACK * (abs(e_removal) + r_buffer[0]) > r_buffer[0]:
+                e_removal = np.nan
             n_removed, d_radii, everyone, factor = remove_candidates(
                 vol, pos, rad_before, radii, inv_a, dim, H, Hinv, ortho, offsets, partners, owner_start, owner_rows,
-                ref_pos, ref_rad, r_buffer, eb_max, gone, n_gone, live_volume, removed, rem_info, n_removed, fs[F_T],
-                steps,
+                ref_pos, ref_rad, r_buffer, e_removal, gone, n_gone, live_volume, removed, rem_info, n_removed,
+                fs[F_T], steps,
             )  # fmt: skip
             if everyone:  # the rattlers' factor applied in the radius pass
-                mean_a, top1, top2, excursion = _radii_refresh(
+                mean_a, top1, top2, e_top, excursion = _radii_refresh(
                     vol, radii, inv_a, pos, ref_pos, ref_rad, dim, True, factor, part
                 )
                 fs[F_MEANA] = mean_a
@@ -815,9 +863,9 @@ def _euler_loop(
             stop = SPANNING
             break
     if cnt[C_HAVEK1] == 0 and stop != COINCIDENT and stop != DIVERGED:
-        offsets, partners = _fused_eval(
+        offsets, partners, e_top, excursion = _fused_eval(
             pos, radii, inv_a, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer,
-            offsets, partners, excursion, eps, xi, ripen, kp0, kv0, fs, cnt, status,
+            offsets, partners, e_top, excursion, per, eps, xi, ripen, kp0, kv0, fs, cnt, status,
         )  # fmt: skip
     return steps, stop, offsets, partners, n_removed
 

@@ -231,3 +231,37 @@ def test_removal_among_the_steps_candidates_is_the_scans(dim):
     # only the candidates are looked at: a vanished bubble left out stays
     listed, rec = among(gone[1:])
     assert sorted(rec) == sorted(gone[1:]) and listed[gone[0]] < 0.0
+
+
+def test_euler_excursion_bounds_hold_and_are_tight():
+    """The Euler loop's bounds on the Verlet-buffer excursion after a step are never below the exact values,
+    and are reached when the two largest terms move straight out by the largest step and grow the most."""
+    from ase_foam.integrators import _bounds_after_step
+    from ase_foam.neighbors import excursion_rows
+
+    rng = np.random.default_rng(4)
+    n = 60
+    ref = rng.uniform(0.0, 10.0, (n, 3))
+    ref_rad = rng.uniform(0.8, 1.2, n)
+    pos = ref + rng.normal(scale=0.02, size=(n, 3))
+    rad = ref_rad + rng.normal(scale=0.01, size=n)
+    for trial in range(200):
+        d = rng.normal(scale=0.01, size=(n, 3))
+        da = rng.normal(scale=0.005, size=n)
+        if trial == 0:  # the tight case
+            top = np.argsort([-excursion_rows(pos, rad, ref, ref_rad, i, i + 1)[0] for i in range(n)])[:2]
+            d = rng.uniform(-0.002, 0.002, (n, 3))  # every other step shorter, every other growth smaller
+            da = -np.abs(da)
+            out = (pos[top] - ref[top]) / np.linalg.norm(pos[top] - ref[top], axis=1)[:, None]
+            d[top] = 0.01 * out
+            da[top] = 0.005
+        e1, e2, _ = excursion_rows(pos, rad, ref, ref_rad, 0, n)
+        max_d2 = float((d**2).sum(axis=1).max())
+        e_top, excursion, e_removal = _bounds_after_step(e1, e1 + e2, max_d2, float(da.max()))
+        pos, before, rad = pos + d, rad, rad + da
+        n1, n2, _ = excursion_rows(pos, rad, ref, ref_rad, 0, n)
+        b1, _, _ = excursion_rows(pos, before, ref, ref_rad, 0, n)
+        slack = 1e-12
+        assert n1 <= e_top + slack and n1 + n2 <= excursion + slack and b1 <= e_removal + slack
+        if trial == 0:
+            assert n1 == pytest.approx(e_top, abs=1e-12) and n1 + n2 == pytest.approx(excursion, abs=1e-12)

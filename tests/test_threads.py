@@ -194,3 +194,5 @@ def test_blocked_euler_with_removals_follows_the_generic_path(big_foam, monkeypa
     assert np.abs(fused.positions - generic.positions).max() < 1e-12
     np.testing.assert_allclose(fused.arrays["radii"], generic.arrays["radii"], rtol=1e-10)
     assert dyn.vol.sum() == pytest.approx(ref.vol.sum(), rel=1e-13)
+    # the fused loop decides its rebuilds on bounds, made exact near the buffer: the exact test's rebuilds
+    assert dyn.n_rebuilds == ref.n_rebuilds > 1
