@@ -635,6 +635,63 @@ def _gone_of_blocks(part, gone, n):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _shrunk_rows(i0, i1, vol, radii, inv_a, dim, factor, out):
+    """Rows i0 .. i1-1 of :func:`_shrunk_radii`: out[0], out[1] = (sum of live a, live count)."""
+    total = 0.0
+    live = 0
+    roots = np.empty(ROOT_CHUNK)
+    for c0 in range(i0, i1, ROOT_CHUNK):
+        c1 = min(i1, c0 + ROOT_CHUNK)
+        for i in range(c0, c1):  # vectorised, as in _euler_bubbles
+            v = vol[i]
+            v = v * factor if v > 0.0 else v
+            vol[i] = v
+            roots[i - c0] = radius_of_volume(v if v > 0.0 else 1.0, dim)
+        for i in range(c0, c1):
+            if vol[i] > 0.0:
+                a = roots[i - c0]
+                radii[i] = a
+                inv_a[i] = 1.0 / a
+                total += a
+                live += 1
+            else:
+                radii[i] = 0.0
+                inv_a[i] = 0.0
+    out[0] = total
+    out[1] = live
+
+
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def _shrunk_blocks(nblocks, vol, radii, inv_a, dim, factor, part):
+    n = vol.shape[0]
+    for b in prange(nblocks):
+        _shrunk_rows((n * b) // nblocks, (n * (b + 1)) // nblocks, vol, radii, inv_a, dim, factor, part[b])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _shrunk_radii(vol, radii, inv_a, dim, factor, part):
+    """Every live volume times ``factor``, then the radii, 1/a and <a> from the volumes, after a removal.
+
+    A removal only takes volume from live bubbles (its residual is negative,
+    and a rattler's factor below 1), so no radius grows: the Verlet-buffer
+    bounds and the top two radii from before stay bounds, and this pass
+    leaves them alone (the radii and volumes only: half the memory traffic
+    of :func:`_radii_refresh`). Returns <a>.
+    """
+    nblocks = part.shape[0]
+    if nblocks == 1:
+        _shrunk_rows(0, vol.shape[0], vol, radii, inv_a, dim, factor, part[0])
+    else:
+        _shrunk_blocks(nblocks, vol, radii, inv_a, dim, factor, part)
+    total = 0.0
+    live = 0
+    for b in range(nblocks):
+        total += part[b, 0]
+        live += int(part[b, 1])
+    return total / live if live > 0 else 0.0
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _radii_rows(i0, i1, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, factor, out):
     """Rows i0 .. i1-1 of :func:`_radii_refresh`: out = (sum of live a, live count, top two a, top two excursions, NaN)."""
     total = 0.0
@@ -844,14 +901,11 @@ def _euler_loop(
                 ref_pos, ref_rad, r_buffer, e_removal, gone, n_gone, live_volume, removed, rem_info, n_removed,
                 fs[F_T], steps,
             )  # fmt: skip
+            # the volumes only shrank (the residuals are negative): top1, top2 and the excursion
+            # bounds stay bounds
             if everyone:  # the rattlers' factor applied in the radius pass
-                mean_a, top1, top2, e_top, excursion = _radii_refresh(
-                    vol, radii, inv_a, pos, ref_pos, ref_rad, dim, True, factor, part
-                )
-                fs[F_MEANA] = mean_a
-            elif live > 0:
-                # the contacts shrank (the residual is negative): top1, top2 and the excursion
-                # stay upper bounds; <a> follows the radius changes
+                fs[F_MEANA] = _shrunk_radii(vol, radii, inv_a, dim, factor, part)
+            elif live > 0:  # <a> follows the contacts' radius changes
                 fs[F_MEANA] = (sum_a + d_radii) / live
             if n_removed >= removed.shape[0] // 2:
                 stop = REMOVAL  # the caller drains the records
