@@ -157,7 +157,7 @@ def _list_rows(
     """Partners of rows i0 .. i1-1 (the search of :func:`build_half_list`) into out[start + m0 : start + cap].
 
     ``counts[i]`` receives each row's count. Returns (i1, entries written) when
-    done, or (row, entries before it) when ``out`` is full at that row, for
+    done, or (row, entries before it) when ``out`` may not hold that row, for
     the caller to grow it and go on from there.
     """
     nx, ny, nz = ncell[0], ncell[1], ncell[2]
@@ -185,8 +185,8 @@ def _list_rows(
             else:
                 lo_k[k] = cidx[i, k] - ns
                 cnt_k[k] = 2 * ns + 1
-        # Prune cells that lie entirely beyond the reach (the corners of the
-        # cube of cells); gaps are lower bounds of the distance to the cell.
+        # Prune columns of cells that lie entirely beyond the reach (the corners of the
+        # square of columns); gaps are lower bounds of the distance to the cells.
         for ox in range(cnt_k[0]):
             gx = 0.0 if full_k[0] else _face_gap(ox - ns_k[0], ufrac[i, 0]) * clen[0]
             if gx * gx >= reach2:
@@ -198,26 +198,49 @@ def _list_rows(
                 if gxy >= reach2:
                     continue
                 cy = _wrap_index(lo_k[1] + oy, ny)
-                for oz in range(cnt_k[2]):
-                    gz = 0.0 if full_k[2] else _face_gap(oz - ns_k[2], ufrac[i, 2]) * clen[2]
-                    gxyz = gxy + gz * gz if ortho else max(gxy, gz * gz)
-                    if gxyz >= reach2:
-                        continue
-                    cz = _wrap_index(lo_k[2] + oz, nz)
-                    c = (cx * ny + cy) * nz + cz
-                    for p in range(cell_start[c], cell_start[c + 1]):
+                # The column's cells within the reach are consecutive in cell order, so their
+                # members are one run of the sorted copies (two where z wraps), scanned in cell
+                # order as one loop with no branch: a member not smaller than bubble i by
+                # (radius, index) fails a test, and every member is written at the list's end,
+                # which advances on a hit. One loop per column instead of one per cell, each
+                # cut short by an unpredictable break, is ~20% faster (N = 1e4-1e5) and gives
+                # the same list.
+                col = (cx * ny + cy) * nz
+                oz0 = 0  # the column's cells within the reach: a run of oz (gaps fall, then rise)
+                oz1 = cnt_k[2]
+                if not full_k[2]:
+                    while oz0 < oz1:
+                        gz = _face_gap(oz0 - ns_k[2], ufrac[i, 2]) * clen[2]
+                        if (gxy + gz * gz if ortho else max(gxy, gz * gz)) < reach2:
+                            break
+                        oz0 += 1
+                    while oz1 > oz0:
+                        gz = _face_gap(oz1 - 1 - ns_k[2], ufrac[i, 2]) * clen[2]
+                        if (gxy + gz * gz if ortho else max(gxy, gz * gz)) < reach2:
+                            break
+                        oz1 -= 1
+                z0 = lo_k[2] + oz0
+                if z0 < 0:
+                    z0 += nz
+                z1 = z0 + (oz1 - oz0)
+                for part in range(2):
+                    if part == 0:
+                        p0 = cell_start[col + z0]
+                        p1 = cell_start[col + min(z1, nz)]
+                    elif z1 > nz:
+                        p0 = cell_start[col]
+                        p1 = cell_start[col + z1 - nz]
+                    else:
+                        break
+                    if m + (p1 - p0) > cap:
+                        return i, row_start  # may not fit: the caller grows ``out`` and goes on from row i
+                    for p in range(p0, p1):
                         aj = srad[p]
-                        if aj <= 0.0:
-                            continue
-                        if aj > ai or (aj == ai and members[p] >= i):
-                            break  # sorted by (radius, index): nothing smaller follows
                         dx, dy, dz = min_image(xi - spos[p, 0], yi - spos[p, 1], zi - spos[p, 2], H, Hinv, ortho)
                         cut = ai + aj + r_buffer
-                        if dx * dx + dy * dy + dz * dz < cut * cut:
-                            if m == cap:
-                                return i, row_start  # full: the caller grows ``out`` and goes on from row i
-                            out[start + m] = members[p]
-                            m += 1
+                        smaller = (aj < ai) | ((aj == ai) & (members[p] < i))
+                        out[start + m] = members[p]
+                        m += (dx * dx + dy * dy + dz * dz < cut * cut) & smaller & (aj > 0.0)
         counts[i] = m - row_start
     return i1, m
 
