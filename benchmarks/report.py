@@ -655,15 +655,18 @@ def peers_section(lines):
         "",
         "* **1 (LAMMPS):** the scalar gather and scatter (each listed pair loads two positions and stores two "
         "forces) and the buffer pairs (about a third of the listed pairs) evaluated for nothing.",
-        "* **2 (the ripening step):** the flux kernel costs ~13 ns per bubble more than the force kernel (the "
-        "contact area, the radii and 1/a gathers, now in the same gather loop as the separations, and the flux "
-        "scatter), and the pass over the bubbles ~10 ns more with ripening: the rate law, and a radius from "
-        "each new volume. That cube root is now plain inlined arithmetic (a guess from the exponent bits, two "
-        "Halley steps and a Newton step, within 1 ulp) instead of numba's np.cbrt, a ~10 ns scalar call; "
-        "splitting the pass so that LLVM vectorises it gained nothing more (measured). Removals no longer "
-        "leave the loop: a vanished bubble stays with a = 0 until the loop returns, its contacts come from the "
-        "list, and the rattlers of one step share their residual with all bubbles in one pass; what a removal "
-        "step still costs is that pass and a recompute of every radius from its volume.",
+        "* **2 (the ripening step):** most of the step is the flux kernel, which costs ~13 ns per bubble more "
+        "than the force kernel (the contact area, the radii and 1/a gathers, in the same gather loop as the "
+        "separations, and the flux scatter). The pass over the bubbles costs ~9 ns with ripening. It computes "
+        "the rate law and each chunk's cube roots (plain arithmetic within 1 ulp) first, in a 256-row loop "
+        "with no branch, which LLVM vectorises. The loops use numba's numpy error model: the python model's "
+        "zero-division checks kept that loop scalar (~7 ns per root). The pass computes no Verlet excursion: "
+        "the loop carries bounds on it (last value + the largest step + the largest growth) and computes it "
+        "exactly only when a bound reaches the buffer, so the rebuilds are those of the exact test. Removals "
+        "stay in the loop: the pass hands over the bubbles that vanished and the live volume, contacts come "
+        "from the list, and the rattlers' factor goes into one blocked pass over volumes and radii. What is "
+        "left, besides the flux kernel, is the list rebuild: ~640 ns per bubble, about one in 60 steps at "
+        "N = 1e4 (~10 ns per step), spent on the 27 cells each row searches.",
         "* **3 (`get_forces`):** a call in which only the positions moved (an optimiser's or a dynamics' "
         "call through ASE) is answered by one numba pass and the kernel: the pass compares the positions with "
         "the calculator's copy and refills it, checks that they are finite, that radii and numbers did not "
@@ -678,14 +681,44 @@ def peers_section(lines):
         "order as it is (the builders hand over Z-ordered foams).",
         "* **5 (threads):** the kernels, the list build's search, the calculator's positions pass, FIRE's "
         "vector updates (largest force, power, kick, mixing, norms, move and excursion) and the Euler step's "
-        "pass over the bubbles all run in the same row blocks; what stays serial is the list build's binning "
-        "and, in a step where bubbles vanish, the removals' scan and the rattlers' volume passes.",
-        "* **6 (N = 1e6):** the rattler removals, ~18 per step at N = 1e6 (one pass over the foam and an exact "
-        "recompute of every radius, each step), list rebuilds (~650 ns per bubble each, serial binning), and "
-        "memory traffic: at N = 1e6 the state no longer fits in cache (the flux kernel costs 90 against 48 ns).",
+        "pass over the bubbles, and its removal step's radius pass, all run in the same row blocks. What stays "
+        "serial is the list build's binning and, in a step where bubbles vanish, the search of their contacts "
+        "(O(contacts) each).",
+        step_parts_text(),
         "",
         "",
     ]
+
+
+def step_parts_text() -> str:
+    """Goal 6's limits, from benchmarks/step_parts.py (the step's parts at N = 1e4 and 1e6)."""
+    d = load("step_parts.json")
+    rows = {r["n"]: r for r in d["rows"]} if d else {}
+    if 10_000 not in rows or 1_000_000 not in rows:
+        return "* **6 (N = 1e6):** not broken down (`python benchmarks/step_parts.py`)."
+    small, big = rows[10_000], rows[1_000_000]
+
+    def every(r):
+        k = r["removals"]["rebuilds"]
+        return f"one in {r['removals']['steps'] / k:.0f} steps" if k else "none in the timed steps"
+
+    def per_step(r):
+        k = r["removals"]["rebuilds"]
+        return k * r["build_ns"] / r["removals"]["steps"]
+
+    return (
+        f"* **6 (N = 1e6):** broken down by `{d.get('command', 'python benchmarks/step_parts.py')}` at commit "
+        f"{d['machine'].get('commit', '?')} (the `--million` foams, one thread). The step costs "
+        f"{big['no_removals']['step_ns']:.0f} ns with nothing vanishing and {big['removals']['step_ns']:.0f} ns "
+        f"with the rattlers vanishing ({big['removals']['removals'] / big['removals']['steps']:.0f} per step), "
+        f"against {small['no_removals']['step_ns']:.0f} and {small['removals']['step_ns']:.0f} ns at N = 1e4. "
+        f"Memory traffic: the flux kernel alone costs {big['flux_kernel_ns']:.0f} against "
+        f"{small['flux_kernel_ns']:.0f} ns, as the state no longer fits in cache. List rebuilds: "
+        f"{big['build_ns']:.0f} ns per bubble each, {every(big)} at N = 1e6 against {every(small)} at N = 1e4 "
+        f"(the largest of 1e6 excursions reaches the buffer sooner): ~{per_step(big):.0f} against "
+        f"~{per_step(small):.0f} ns per step. Removals: each step with vanishing rattlers scales every volume "
+        "and recomputes every radius, in one blocked pass over volumes, radii and 1/a."
+    )
 
 
 def main():
