@@ -269,13 +269,10 @@ MILLION = """
 import sys, time, json
 sys.path.insert(0, {here!r})
 import peers
-from ase_foam import random_foam
-from ase_foam.protocols import relax
+from step_parts import relaxed  # random_foam, phi = 0.75, 300 FIRE steps off a random start; cached
 out = {{}}
 for n in ({small}, {large}):
-    atoms = random_foam(n, phi=0.75, dim=3, seed=0)
-    relax(atoms, fmax=1e-3, steps=300)  # off the worst overlaps of a random start
-    out[n] = peers.euler_step_ns(atoms, ripening=True, steps=max(20, int(2e7 // n)))
+    out[n] = peers.euler_step_ns(relaxed(n), ripening=True, steps=max(20, int(2e7 // n)))
 hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0]
 out['peak_rss_mb'] = int(hwm.split()[1]) / 1024
 print(json.dumps(out))
