@@ -36,19 +36,18 @@ STATES = HERE / "_runs" / "million_states"
 
 
 def relaxed(n: int):
-    from ase.io import read, write
-
+    from ase_foam import io as fio
     from ase_foam import random_foam
     from ase_foam.protocols import relax
 
     path = STATES / f"relaxed_{n}.traj"
     if path.exists():
-        return read(path)
+        return fio.read(path)
     atoms = random_foam(n, phi=0.75, dim=3, seed=0)
-    relax(atoms, fmax=1e-3, steps=300)  # as peers.py --million
+    relax(atoms, fmax=1e-3, steps=300)  # off the worst overlaps of a random start
     atoms.calc = None
     STATES.mkdir(parents=True, exist_ok=True)
-    write(path, atoms)
+    fio.write(path, atoms)
     return atoms
 
 
