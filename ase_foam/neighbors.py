@@ -380,6 +380,11 @@ def _list_blocks(
         partners = np.empty(max(total, 2 * partners.shape[0]), dtype=partners.dtype)
     m = 0
     for b in range(nblocks):
+        if m + written[b] > partners.shape[0]:  # an earlier block's serial finish took this block's room
+            grown = np.empty(max(m + written[b], 2 * partners.shape[0]), dtype=partners.dtype)
+            for q in range(m):
+                grown[q] = partners[q]
+            partners = grown
         for q in range(written[b]):
             partners[m + q] = work[b * cap + q]
         m += written[b]

@@ -163,3 +163,47 @@ def test_moved_positions_bounds_the_excursion_and_computes_it_when_the_bound_rea
             assert res[4] == exact and res[4] > r_buffer  # the list must be rebuilt: the exact test says so
         else:
             assert exact <= res[4] <= r_buffer
+
+
+BLOCKED_BUILD = """
+import numpy as np
+from ase_foam import random_foam
+from ase_foam.geometry import box_of
+from ase_foam.neighbors import build_half_list
+base = random_foam(12000, phi=0.75, dim=3, seed=0)
+box = box_of(base)
+for n in range(4800, 6001, 200):
+    pos = np.ascontiguousarray(base.positions[:n])
+    radii = base.arrays["radii"][:n].copy()
+    args = (pos, radii, box.H, box.Hinv, box.ortho, 3, 0.3 * radii.mean(), 3 * radii.mean())
+    o1, p1, m1 = build_half_list(*args, np.empty(0, dtype=np.int32), 1)
+    for nblocks in (2, 3):
+        for start in (0, 1000):
+            o2, p2, m2 = build_half_list(*args, np.empty(start, dtype=np.int32), nblocks)
+            assert np.array_equal(o1, o2) and np.array_equal(p1[:m1], p2[:m2]), (n, nblocks, start)
+print("ok")
+"""
+
+
+def test_blocked_build_stays_inside_its_buffer(tmp_path):
+    """Blocks that outgrow their slices finish serially; the later blocks' entries must still fit when copied.
+
+    Bounds-checked in a subprocess (numba does not check indices otherwise): at these sizes an unchecked
+    copy wrote past the end of the partner buffer (found at N = 1e6 as a heap corruption).
+    """
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import ase_foam
+
+    env = dict(
+        os.environ,
+        NUMBA_BOUNDSCHECK="1",
+        NUMBA_CACHE_DIR=str(tmp_path),
+        NUMBA_NUM_THREADS="1",
+        PYTHONPATH=str(Path(ase_foam.__file__).resolve().parents[1]),
+    )
+    res = subprocess.run([sys.executable, "-c", BLOCKED_BUILD], env=env, capture_output=True, text=True)
+    assert res.returncode == 0 and res.stdout.strip().endswith("ok"), res.stderr[-2000:]
