@@ -368,6 +368,15 @@ def _ends_run(pos, radii, H, Hinv, ortho, dim, prm, top1):
     return max_image_contacts(pos, radii, H, Hinv, ortho, dim, prm[P_HALFH], top1) >= 2
 
 
+@njit(cache=True, nogil=True)
+def _top_two_radii(radii):
+    """The two largest radii."""
+    top1 = top2 = 0.0
+    for i in range(radii.shape[0]):
+        top1, top2 = top_two(top1, top2, radii[i])
+    return top1, top2
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _unstable(dot, dn2, dp2, k2, h, prm, fs, cnt):
     """The explicit methods' two failure signatures, updated with this step; True when one is confirmed.
@@ -913,9 +922,11 @@ def _euler_loop(
             if n - n_removed < prm[P_MINB]:
                 stop = TOO_FEW
                 break
-        if ripen and top1 + top2 >= prm[P_HALFH] and _ends_run(pos, radii, H, Hinv, ortho, dim, prm, top1):
-            stop = SPANNING
-            break
+        if ripen and top1 + top2 >= prm[P_HALFH]:
+            top1, top2 = _top_two_radii(radii)  # exact: after a removal these were bounds
+            if top1 + top2 >= prm[P_HALFH] and _ends_run(pos, radii, H, Hinv, ortho, dim, prm, top1):
+                stop = SPANNING
+                break
     if cnt[C_HAVEK1] == 0 and stop != COINCIDENT and stop != DIVERGED:
         offsets, partners, e_top, excursion = _fused_eval(
             pos, radii, inv_a, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer,
