@@ -901,13 +901,12 @@ def _euler_loop(
                 owner_start, owner_rows = list_owners(offsets, partners)
                 owners_of_build = cnt[C_BUILDS]
             n_gone, live_volume = _gone_of_blocks(part, gone, n)
-            # the contact test takes the list where e_k + max_i e_i <= r_buffer: with the bound
-            # where twice the bound passes (then every k passes, as with the exact maximum), else exact
-            if 2.0 * e_removal + _BOUND_SLACK * (abs(e_removal) + r_buffer[0]) > r_buffer[0]:
-                e_removal = np.nan
+            # the contact test (the list where e_k + max_i e_i <= r_buffer) takes the bound on the
+            # maximum, made exact where a bubble fails it: the exact test's decisions
+            e_removal += _BOUND_SLACK * (abs(e_removal) + r_buffer[0])
             n_removed, d_radii, everyone, factor = remove_candidates(
                 vol, pos, rad_before, radii, inv_a, dim, H, Hinv, ortho, offsets, partners, owner_start, owner_rows,
-                ref_pos, ref_rad, r_buffer, e_removal, gone, n_gone, live_volume, removed, rem_info, n_removed,
+                ref_pos, ref_rad, r_buffer, e_removal, True, gone, n_gone, live_volume, removed, rem_info, n_removed,
                 fs[F_T], steps,
             )  # fmt: skip
             # the volumes only shrank (the residuals are negative): top1, top2 and the excursion

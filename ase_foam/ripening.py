@@ -267,9 +267,15 @@ def _listed_contacts(k, vol, pos, radii_before, H, Hinv, ortho, offsets, partner
 @njit(cache=True, nogil=True)
 def remove_candidates(
     vol, pos, radii_before, radii, inv_a, dim, H, Hinv, ortho, offsets, partners, owner_start, owner_rows,
-    ref_pos, ref_rad, r_buffer, e_max, candidates, n_candidates, live_volume, removed, rem_info, n_removed, t, step,
+    ref_pos, ref_rad, r_buffer, e_max, e_bound, candidates, n_candidates, live_volume, removed, rem_info, n_removed,
+    t, step,
 ):  # fmt: skip
     """The removals of :func:`remove_vanished_listed` among ``candidates[:n_candidates]``, leaving the rattlers' scaling to the caller.
+
+    ``e_bound``: ``e_max`` is an upper bound on the largest excursion term
+    (the Euler loop carries one); where a bubble fails the contact test with
+    it, the exact maximum is computed (once) and the test taken again, so
+    every decision is the exact test's.
 
     ``candidates``: ascending indices that hold every vanished bubble (the
     integrators' bubble pass records those that vanished in its step);
@@ -296,7 +302,11 @@ def remove_candidates(
             e_max = largest_buffer_excursion(pos, radii_before, ref_pos, ref_rad)
         residual = vol[k]
         vol[k] = 0.0
-        if excursion_term(pos, ref_pos, radii_before, ref_rad, k) + e_max <= r_buffer[0]:
+        e_k = excursion_term(pos, ref_pos, radii_before, ref_rad, k)
+        if e_bound and e_k + e_max > r_buffer[0]:
+            e_max = largest_buffer_excursion(pos, radii_before, ref_pos, ref_rad)
+            e_bound = False
+        if e_k + e_max <= r_buffer[0]:
             touching = _listed_contacts(
                 k, vol, pos, radii_before, H, Hinv, ortho, offsets, partners, owner_start, owner_rows
             )
@@ -387,7 +397,7 @@ def remove_vanished_listed(
     """
     n_removed, d_radii, everyone, factor = remove_candidates(
         vol, pos, radii_before, radii, inv_a, dim, H, Hinv, ortho, offsets, partners, owner_start, owner_rows,
-        ref_pos, ref_rad, r_buffer, e_max, owner_start[:0], -1, np.nan, removed, rem_info, n_removed, t, step,
+        ref_pos, ref_rad, r_buffer, e_max, False, owner_start[:0], -1, np.nan, removed, rem_info, n_removed, t, step,
     )  # fmt: skip
     if factor != 1.0:
         scale_live(vol, factor)

@@ -9,7 +9,13 @@ from ase_foam.dynamics import RipeningDynamics
 from ase_foam.geometry import box_of, sphere_volume
 from ase_foam.neighbors import VerletList
 from ase_foam.protocols import relaxed_foam
-from ase_foam.ripening import list_owners, radii_from_volumes, remove_vanished, remove_vanished_listed
+from ase_foam.ripening import (
+    largest_buffer_excursion,
+    list_owners,
+    radii_from_volumes,
+    remove_vanished,
+    remove_vanished_listed,
+)
 
 
 @pytest.fixture(scope="module")
@@ -205,18 +211,18 @@ def test_removal_among_the_steps_candidates_is_the_scans(dim):
     scanned = vol.copy()
     rec_s, info_s = np.zeros(16, dtype=np.int64), np.zeros((16, 3))
     owners = list_owners(nl.offsets, nl.partners)
-    args = (nl.offsets, nl.partners, *owners, nl.ref_positions, nl.ref_radii, nl._r_buffer, np.nan)
+    args = (nl.offsets, nl.partners, *owners, nl.ref_positions, nl.ref_radii, nl._r_buffer)
     geometry = (dim, box.H, box.Hinv, box.ortho)
     ns, _, _ = remove_vanished_listed(
-        scanned, pos, radii, radii.copy(), 1.0 / radii, *geometry, *args, rec_s, info_s, 0, 1.0, 3
+        scanned, pos, radii, radii.copy(), 1.0 / radii, *geometry, *args, np.nan, rec_s, info_s, 0, 1.0, 3
     )
 
-    def among(candidates):
+    def among(candidates, e_max=np.nan, e_bound=False):
         listed = vol.copy()
         rec, info = np.zeros(16, dtype=np.int64), np.zeros((16, 3))
         cands = np.sort(candidates).astype(np.int64)
         m, _, everyone, factor = remove_candidates(
-            listed, pos, radii, radii.copy(), 1.0 / radii, *geometry, *args, cands, len(cands),
+            listed, pos, radii, radii.copy(), 1.0 / radii, *geometry, *args, e_max, e_bound, cands, len(cands),
             vol[vol > 0].sum(), rec, info, 0, 1.0, 3,
         )  # fmt: skip
         assert everyone and factor < 1.0  # the rattlers' residuals are negative
@@ -228,6 +234,10 @@ def test_removal_among_the_steps_candidates_is_the_scans(dim):
     live = listed > 0
     assert np.array_equal(live, scanned > 0)
     assert np.abs(listed[live] / scanned[live] - 1).max() < 1e-15
+    # the Euler loop's bound on the largest excursion term: exact where it fails (every bubble here)
+    exact = largest_buffer_excursion(pos, radii, nl.ref_positions, nl.ref_radii)
+    for bound in (exact, exact + 1e-3, 2.0 * nl.r_buffer):
+        assert np.array_equal(among(gone, bound, True)[0], listed)
     # only the candidates are looked at: a vanished bubble left out stays
     listed, rec = among(gone[1:])
     assert sorted(rec) == sorted(gone[1:]) and listed[gone[0]] < 0.0
