@@ -665,8 +665,9 @@ def peers_section(lines):
         "exactly only when a bound reaches the buffer, so the rebuilds are those of the exact test. Removals "
         "stay in the loop: the pass hands over the bubbles that vanished and the live volume, contacts come "
         "from the list, and the rattlers' factor goes into one blocked pass over volumes and radii. What is "
-        "left, besides the flux kernel, is the list rebuild: ~640 ns per bubble, about one in 60 steps at "
-        "N = 1e4 (~10 ns per step), spent on the 27 cells each row searches.",
+        "left, besides the flux kernel, is the list rebuild (~9 ns per step at N = 1e4, goal 6's breakdown). "
+        "Each row of the build now scans the columns of cells around it, a column's cells being one run of the "
+        "sorted copies, in one branch-free loop per column (625 -> 510 ns per bubble, the same lists).",
         "* **3 (`get_forces`):** a call in which only the positions moved (an optimiser's or a dynamics' "
         "call through ASE) is answered by one numba pass and the kernel: the pass compares the positions with "
         "the calculator's copy and refills it, checks that they are finite, that radii and numbers did not "
@@ -682,8 +683,10 @@ def peers_section(lines):
         "* **5 (threads):** the kernels, the list build's search, the calculator's positions pass, FIRE's "
         "vector updates (largest force, power, kick, mixing, norms, move and excursion) and the Euler step's "
         "pass over the bubbles, and its removal step's radius pass, all run in the same row blocks. What stays "
-        "serial is the list build's binning and, in a step where bubbles vanish, the search of their contacts "
-        "(O(contacts) each).",
+        "serial: the kernels' join of the forces spilled across blocks (7% of the pairs at N = 1e5), the list "
+        "build's binning and its transpose for the removals (once per build), and in a step where bubbles "
+        "vanish the search of their contacts (O(contacts) each). The Euler step lost some of its speed-up "
+        "(1.79x before) as its parallel pass got cheaper and these parts weigh more.",
         step_parts_text(),
         "",
         "",
