@@ -57,7 +57,7 @@ import numpy as np
 from numba import njit, prange
 
 from . import kernels
-from .neighbors import _BOUND_SLACK, excursion_rows, excursion_term, max_image_contacts, rebuild, refresh, top_two
+from .neighbors import _BOUND_SLACK, excursion_term, excursion_tops, max_image_contacts, rebuild, refresh, top_two
 from .ripening import (
     apply_rate_law,
     list_owners,
@@ -409,7 +409,7 @@ def _unstable(dot, dn2, dp2, k2, h, prm, fs, cnt):
 @njit(cache=True, nogil=True, inline="always")
 def _fused_eval(
     pos, radii, inv_a, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer,
-    offsets, partners, e_top, excursion, per, eps, xi, ripen, kp0, kv0, fs, cnt, status,
+    offsets, partners, e_top, excursion, eps, xi, ripen, kp0, kv0, fs, cnt, status,
 ):  # fmt: skip
     """The fused loop's k1 at the current state: kp0 <- F/xi, kv0 <- pair flux; list rebuilt if stale.
 
@@ -422,7 +422,7 @@ def _fused_eval(
     excursion), the bounds exact where computed, 0 after a rebuild.
     """
     if excursion + _BOUND_SLACK * (abs(excursion) + r_buffer[0]) > r_buffer[0]:
-        e_top, excursion = _exact_excursion(pos, radii, ref_pos, ref_rad, per)
+        e_top, excursion = excursion_tops(pos, radii, ref_pos, ref_rad)
     if excursion > r_buffer[0]:
         offsets, partners, _ = rebuild(
             pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, partners
@@ -439,32 +439,6 @@ def _fused_eval(
         kv0[:] = 0.0
     cnt[C_HAVEK1] = 1
     return offsets, partners, e_top, excursion
-
-
-@njit(cache=True, nogil=True, parallel=True)
-def _excursion_blocks(nblocks, pos, radii, ref_pos, ref_rad, per):
-    n = pos.shape[0]
-    for b in prange(nblocks):
-        per[b, 0], per[b, 1], per[b, 2] = excursion_rows(
-            pos, radii, ref_pos, ref_rad, (n * b) // nblocks, (n * (b + 1)) // nblocks
-        )
-
-
-@njit(cache=True, nogil=True)
-def _exact_excursion(pos, radii, ref_pos, ref_rad, per):
-    """(the largest excursion term, the excursion) at this state, over the blocks of ``per`` (inf, inf if NaN)."""
-    nblocks = per.shape[0]
-    if nblocks == 1:
-        per[0, 0], per[0, 1], per[0, 2] = excursion_rows(pos, radii, ref_pos, ref_rad, 0, pos.shape[0])
-    else:
-        _excursion_blocks(nblocks, pos, radii, ref_pos, ref_rad, per)
-    e1 = e2 = -np.inf
-    for b in range(nblocks):
-        if per[b, 2]:
-            return np.inf, np.inf
-        e1, e2 = top_two(e1, e2, per[b, 0])
-        e1, e2 = top_two(e1, e2, per[b, 1])
-    return e1, e1 + e2
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -644,6 +618,17 @@ def _gone_of_blocks(part, gone, n):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _chunk_roots(c0, c1, vol, dim, factor, roots):
+    """Live volumes of rows c0 .. c1-1 times ``factor``, their radii into ``roots[:c1 - c0]`` (a loop with no
+    branch, which LLVM vectorises: see _euler_bubbles)."""
+    for i in range(c0, c1):
+        v = vol[i]
+        v = v * factor if v > 0.0 else v
+        vol[i] = v
+        roots[i - c0] = radius_of_volume(v if v > 0.0 else 1.0, dim)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _shrunk_rows(i0, i1, vol, radii, inv_a, dim, factor, out):
     """Rows i0 .. i1-1 of :func:`_shrunk_radii`: out[0], out[1] = (sum of live a, live count)."""
     total = 0.0
@@ -651,11 +636,7 @@ def _shrunk_rows(i0, i1, vol, radii, inv_a, dim, factor, out):
     roots = np.empty(ROOT_CHUNK)
     for c0 in range(i0, i1, ROOT_CHUNK):
         c1 = min(i1, c0 + ROOT_CHUNK)
-        for i in range(c0, c1):  # vectorised, as in _euler_bubbles
-            v = vol[i]
-            v = v * factor if v > 0.0 else v
-            vol[i] = v
-            roots[i - c0] = radius_of_volume(v if v > 0.0 else 1.0, dim)
+        _chunk_roots(c0, c1, vol, dim, factor, roots)
         for i in range(c0, c1):
             if vol[i] > 0.0:
                 a = roots[i - c0]
@@ -701,7 +682,7 @@ def _shrunk_radii(vol, radii, inv_a, dim, factor, part):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _radii_rows(i0, i1, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, factor, out):
+def _radii_rows(i0, i1, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, out):
     """Rows i0 .. i1-1 of :func:`_radii_refresh`: out = (sum of live a, live count, top two a, top two excursions, NaN)."""
     total = 0.0
     live = 0
@@ -713,12 +694,8 @@ def _radii_rows(i0, i1, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volu
     roots = np.empty(ROOT_CHUNK)
     for c0 in range(i0, i1, ROOT_CHUNK):
         c1 = min(i1, c0 + ROOT_CHUNK)
-        if from_volumes:  # the chunk's volumes and roots first, vectorised (see _euler_bubbles)
-            for i in range(c0, c1):
-                v = vol[i]
-                v = v * factor if v > 0.0 else v
-                vol[i] = v
-                roots[i - c0] = radius_of_volume(v if v > 0.0 else 1.0, dim)
+        if from_volumes:
+            _chunk_roots(c0, c1, vol, dim, 1.0, roots)
         for i in range(c0, c1):
             if from_volumes:
                 if vol[i] > 0.0:
@@ -746,23 +723,19 @@ def _radii_rows(i0, i1, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volu
 
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
-def _radii_blocks(nblocks, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, factor, part):
+def _radii_blocks(nblocks, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, part):
     n = pos.shape[0]
     for b in prange(nblocks):
         _radii_rows(
             (n * b) // nblocks, (n * (b + 1)) // nblocks, vol, radii, inv_a, pos, ref_pos, ref_rad, dim,
-            from_volumes, factor, part[b],
+            from_volumes, part[b],
         )  # fmt: skip
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _radii_refresh(vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, factor, part):
+def _radii_refresh(vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, part):
     """Radii from volumes (if ``from_volumes``), 1/a, <a> of the live bubbles, the top two radii and the
     Verlet-buffer excursion, in one pass over the blocks of :func:`ase_foam.kernels.n_blocks`.
-
-    With ``from_volumes``, every live volume is first multiplied by ``factor``
-    (the rattlers' share of a removal, :func:`ase_foam.ripening.remove_candidates`;
-    1 leaves them as they are).
 
     One block: the same values as :func:`ase_foam.ripening.radii_from_volumes`,
     :func:`ase_foam.kernels.inverse_radii` and
@@ -771,9 +744,9 @@ def _radii_refresh(vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, 
     """
     nblocks = part.shape[0]
     if nblocks == 1:
-        _radii_rows(0, pos.shape[0], vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, factor, part[0])
+        _radii_rows(0, pos.shape[0], vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, part[0])
     else:
-        _radii_blocks(nblocks, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, factor, part)
+        _radii_blocks(nblocks, vol, radii, inv_a, pos, ref_pos, ref_rad, dim, from_volumes, part)
     total = 0.0
     live = 0
     top1 = top2 = 0.0
@@ -845,10 +818,9 @@ def _euler_loop(
     part = np.zeros((nblocks, N_PART))
     inv_a = np.empty(n)
     gone = np.empty(n, dtype=np.int64)  # the bubbles that vanished in a step, from the bubble pass
-    per = np.empty((nblocks, 3))  # the blocks' excursion terms, when the bounds reach the buffer
     # radii and <a> from the volumes at every entry (the caller may have changed volumes), 1/a
     # and the list's excursion: the same pass, in the same blocks, as after a removal below
-    mean_a, _, _, e_top, excursion = _radii_refresh(vol, radii, inv_a, pos, ref_pos, ref_rad, dim, ripen, 1.0, part)
+    mean_a, _, _, e_top, excursion = _radii_refresh(vol, radii, inv_a, pos, ref_pos, ref_rad, dim, ripen, part)
     if ripen:
         fs[F_MEANA] = mean_a
     owner_start = np.empty(0, dtype=np.int64)  # the list's transpose, built at the first removal after a build
@@ -858,7 +830,7 @@ def _euler_loop(
         if cnt[C_HAVEK1] == 0:
             offsets, partners, e_top, excursion = _fused_eval(
                 pos, radii, inv_a, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer,
-                offsets, partners, e_top, excursion, per, eps, xi, ripen, kp0, kv0, fs, cnt, status,
+                offsets, partners, e_top, excursion, eps, xi, ripen, kp0, kv0, fs, cnt, status,
             )  # fmt: skip
             if status[0] >= 0:
                 stop = COINCIDENT
@@ -929,7 +901,7 @@ def _euler_loop(
     if cnt[C_HAVEK1] == 0 and stop != COINCIDENT and stop != DIVERGED:
         offsets, partners, e_top, excursion = _fused_eval(
             pos, radii, inv_a, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer,
-            offsets, partners, e_top, excursion, per, eps, xi, ripen, kp0, kv0, fs, cnt, status,
+            offsets, partners, e_top, excursion, eps, xi, ripen, kp0, kv0, fs, cnt, status,
         )  # fmt: skip
     return steps, stop, offsets, partners, n_removed
 

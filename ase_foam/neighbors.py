@@ -462,16 +462,22 @@ def excursion_rows(pos, radii, ref_pos, ref_rad, k0, k1):
 
 
 @njit(cache=True, nogil=True)
-def merge_excursions(per):
-    """The excursion from blocks' (top1, top2, NaN seen) rows: the top two of their top twos, exact."""
+def merge_excursion_tops(per):
+    """(the largest term, the excursion) from blocks' (top1, top2, NaN seen) rows, exact; (inf, inf) if NaN."""
     top1 = -np.inf
     top2 = -np.inf
     for b in range(per.shape[0]):
         if per[b, 2]:
-            return np.inf
+            return np.inf, np.inf
         top1, top2 = top_two(top1, top2, per[b, 0])
         top1, top2 = top_two(top1, top2, per[b, 1])
-    return top1 + top2
+    return top1, top1 + top2
+
+
+@njit(cache=True, nogil=True)
+def merge_excursions(per):
+    """The excursion from blocks' (top1, top2, NaN seen) rows: the top two of their top twos, exact."""
+    return merge_excursion_tops(per)[1]
 
 
 @njit(cache=True, nogil=True)
@@ -559,7 +565,17 @@ def _excursion_blocks(rows, radii, ref_pos, ref_rad, nblocks):
     per = np.empty((nblocks, 3))
     for b in prange(nblocks):
         per[b, 0], per[b, 1], per[b, 2] = excursion_rows(rows, radii, ref_pos, ref_rad, bounds[b], bounds[b + 1])
-    return merge_excursions(per)
+    return merge_excursion_tops(per)
+
+
+@njit(cache=True, nogil=True)
+def excursion_tops(pos, radii, ref_pos, ref_rad):
+    """(the largest excursion term, :func:`max_pair_excursion`), exact, in the blocks of :func:`n_blocks`."""
+    nblocks = n_blocks(pos.shape[0])
+    if nblocks > 1:
+        return _excursion_blocks(pos, radii, ref_pos, ref_rad, nblocks)
+    top1, top2, nan = excursion_rows(pos, radii, ref_pos, ref_rad, 0, pos.shape[0])
+    return (np.inf, np.inf) if nan else (top1, top1 + top2)
 
 
 @njit(cache=True, nogil=True)
@@ -598,11 +614,7 @@ def moved_positions(
     if bound + _BOUND_SLACK * (abs(bound) + r_buffer) <= r_buffer:
         res[4] = bound
         return
-    rows = work if work.shape[0] > 0 else snap
-    if nblocks > 1:
-        res[4] = _excursion_blocks(rows, radii, ref_pos, ref_rad, nblocks)
-    else:
-        res[4] = max_pair_excursion(rows, radii, ref_pos, ref_rad)
+    res[4] = excursion_tops(work if work.shape[0] > 0 else snap, radii, ref_pos, ref_rad)[1]
     res[5] = 1.0
 
 

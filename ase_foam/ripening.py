@@ -273,9 +273,9 @@ def remove_candidates(
     """The removals of :func:`remove_vanished_listed` among ``candidates[:n_candidates]``, leaving the rattlers' scaling to the caller.
 
     ``e_bound``: ``e_max`` is an upper bound on the largest excursion term
-    (the Euler loop carries one); where a bubble fails the contact test with
-    it, the exact maximum is computed (once) and the test taken again, so
-    every decision is the exact test's.
+    (the Euler loop carries one; inf: none); where a bubble fails the contact
+    test with it, the exact maximum is computed (once) and the test taken
+    again, so every decision is the exact test's.
 
     ``candidates``: ascending indices that hold every vanished bubble (the
     integrators' bubble pass records those that vanished in its step);
@@ -298,8 +298,6 @@ def remove_candidates(
         k = m if n_candidates < 0 else candidates[m]
         if vol[k] > 0.0 or radii_before[k] <= 0.0:
             continue
-        if e_max != e_max:
-            e_max = largest_buffer_excursion(pos, radii_before, ref_pos, ref_rad)
         residual = vol[k]
         vol[k] = 0.0
         e_k = excursion_term(pos, ref_pos, radii_before, ref_rad, k)
@@ -397,7 +395,8 @@ def remove_vanished_listed(
     """
     n_removed, d_radii, everyone, factor = remove_candidates(
         vol, pos, radii_before, radii, inv_a, dim, H, Hinv, ortho, offsets, partners, owner_start, owner_rows,
-        ref_pos, ref_rad, r_buffer, e_max, False, owner_start[:0], -1, np.nan, removed, rem_info, n_removed, t, step,
+        ref_pos, ref_rad, r_buffer, np.inf if e_max != e_max else e_max, e_max != e_max, owner_start[:0], -1, np.nan,
+        removed, rem_info, n_removed, t, step,
     )  # fmt: skip
     if factor != 1.0:
         scale_live(vol, factor)

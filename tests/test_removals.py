@@ -217,7 +217,7 @@ def test_removal_among_the_steps_candidates_is_the_scans(dim):
         scanned, pos, radii, radii.copy(), 1.0 / radii, *geometry, *args, np.nan, rec_s, info_s, 0, 1.0, 3
     )
 
-    def among(candidates, e_max=np.nan, e_bound=False):
+    def among(candidates, e_max=np.inf, e_bound=True):
         listed = vol.copy()
         rec, info = np.zeros(16, dtype=np.int64), np.zeros((16, 3))
         cands = np.sort(candidates).astype(np.int64)
