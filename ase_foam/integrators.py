@@ -59,7 +59,9 @@ from numba import njit, prange
 from . import kernels
 from .neighbors import _BOUND_SLACK, excursion_term, excursion_tops, max_image_contacts, rebuild, refresh, top_two
 from .ripening import (
+    EVERY_VOLUME,
     apply_rate_law,
+    cube_root,
     list_owners,
     radii_from_volumes,
     radius_of_volume,
@@ -629,10 +631,27 @@ def _chunk_roots(c0, c1, vol, dim, factor, roots):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _shrunk_rows(i0, i1, vol, radii, inv_a, dim, factor, out):
+def _shrunk_rows(i0, i1, vol, radii, inv_a, dim, factor, from_volumes, out):
     """Rows i0 .. i1-1 of :func:`_shrunk_radii`: out[0], out[1] = (sum of live a, live count)."""
     total = 0.0
     live = 0
+    if not from_volumes:
+        # R(f V) = f^(1/3) R(V) (f^(1/2) in 2D): the radii and 1/a scaled, within ~2 ulp of
+        # the roots (a < 1 factor never grows a radius), a pass of products at memory speed
+        s = cube_root(factor) if dim == 3 else math.sqrt(factor)
+        inv_s = 1.0 / s
+        for i in range(i0, i1):
+            v = vol[i]
+            up = v > 0.0  # a vanished bubble has a = 1/a = 0 already
+            vol[i] = v * factor if up else v
+            a = radii[i] * s
+            radii[i] = a
+            inv_a[i] = inv_a[i] * inv_s
+            total += a
+            live += up
+        out[0] = total
+        out[1] = live
+        return
     roots = np.empty(ROOT_CHUNK)
     for c0 in range(i0, i1, ROOT_CHUNK):
         c1 = min(i1, c0 + ROOT_CHUNK)
@@ -652,27 +671,34 @@ def _shrunk_rows(i0, i1, vol, radii, inv_a, dim, factor, out):
 
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
-def _shrunk_blocks(nblocks, vol, radii, inv_a, dim, factor, part):
+def _shrunk_blocks(nblocks, vol, radii, inv_a, dim, factor, from_volumes, part):
     n = vol.shape[0]
     for b in prange(nblocks):
-        _shrunk_rows((n * b) // nblocks, (n * (b + 1)) // nblocks, vol, radii, inv_a, dim, factor, part[b])
+        _shrunk_rows(
+            (n * b) // nblocks, (n * (b + 1)) // nblocks, vol, radii, inv_a, dim, factor, from_volumes, part[b]
+        )
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _shrunk_radii(vol, radii, inv_a, dim, factor, part):
-    """Every live volume times ``factor``, then the radii, 1/a and <a> from the volumes, after a removal.
+def _shrunk_radii(vol, radii, inv_a, dim, factor, from_volumes, part):
+    """Every live volume times ``factor``, and the radii, 1/a and <a> that follow, after a removal.
 
-    A removal only takes volume from live bubbles (its residual is negative,
-    and a rattler's factor below 1), so no radius grows: the Verlet-buffer
-    bounds and the top two radii from before stay bounds, and this pass
-    leaves them alone (the radii and volumes only: half the memory traffic
-    of :func:`_radii_refresh`). Returns <a>.
+    ``from_volumes``: the radii from the volumes (some volumes changed on
+    their own: a vanished bubble's residual shared by a search outside the
+    list); otherwise every radius is current and only the rattlers' factor
+    is applied, as f^(1/3) to the radii and f^(-1/3) to 1/a, which is R(f V)
+    to round-off at a fraction of the roots' cost. A removal only takes
+    volume from live bubbles (its residual is negative, and a rattler's
+    factor below 1), so no radius grows: the Verlet-buffer bounds and the top
+    two radii from before stay bounds, and this pass leaves them alone (the
+    radii and volumes only: half the memory traffic of
+    :func:`_radii_refresh`). Returns <a>.
     """
     nblocks = part.shape[0]
     if nblocks == 1:
-        _shrunk_rows(0, vol.shape[0], vol, radii, inv_a, dim, factor, part[0])
+        _shrunk_rows(0, vol.shape[0], vol, radii, inv_a, dim, factor, from_volumes, part[0])
     else:
-        _shrunk_blocks(nblocks, vol, radii, inv_a, dim, factor, part)
+        _shrunk_blocks(nblocks, vol, radii, inv_a, dim, factor, from_volumes, part)
     total = 0.0
     live = 0
     for b in range(nblocks):
@@ -884,7 +910,7 @@ def _euler_loop(
             # the volumes only shrank (the residuals are negative): top1, top2 and the excursion
             # bounds stay bounds
             if everyone:  # the rattlers' factor applied in the radius pass
-                fs[F_MEANA] = _shrunk_radii(vol, radii, inv_a, dim, factor, part)
+                fs[F_MEANA] = _shrunk_radii(vol, radii, inv_a, dim, factor, everyone == EVERY_VOLUME, part)
             elif live > 0:  # <a> follows the contacts' radius changes
                 fs[F_MEANA] = (sum_a + d_radii) / live
             if n_removed >= removed.shape[0] // 2:

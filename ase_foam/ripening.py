@@ -264,6 +264,13 @@ def _listed_contacts(k, vol, pos, radii_before, H, Hinv, ortho, offsets, partner
     return np.sort(found[:m])
 
 
+# what a removal changed beyond its contacts (whose radii it updates), the third value
+# returned by remove_candidates: nothing; every live volume, by the rattlers' factor;
+# volumes whose radii are stale (a residual shared by a search outside the list)
+RATTLER_FACTOR = 1
+EVERY_VOLUME = 2
+
+
 @njit(cache=True, nogil=True)
 def remove_candidates(
     vol, pos, radii_before, radii, inv_a, dim, H, Hinv, ortho, offsets, partners, owner_start, owner_rows,
@@ -283,13 +290,14 @@ def remove_candidates(
     volume of the live bubbles before any removal (NaN: summed here when a
     rattler needs it); the contacts' shares, which move each residual
     between live bubbles, are accounted on it. Returns (the new count, the
-    sum of the radius changes, whether every volume changes, the factor
-    every live volume is to be multiplied by: 1 without rattlers). The
-    caller applies the factor (:func:`scale_live`, or in its radius pass).
+    sum of the radius changes, what changed beyond the contacts: 0,
+    :data:`RATTLER_FACTOR` or :data:`EVERY_VOLUME`, the factor every live
+    volume is to be multiplied by: 1 without rattlers). The caller applies
+    the factor (:func:`scale_live`, or in its radius pass).
     """
     n = vol.shape[0]
     d_radii = 0.0
-    everyone = False
+    everyone = 0
     rattlers = np.empty(0)
     n_rattlers = 0
     shared = 0.0  # the residuals taken from live bubbles so far: live_volume + shared is the live volume
@@ -330,7 +338,7 @@ def remove_candidates(
         else:
             _share_with_contacts(k, vol, pos, radii_before, H, Hinv, ortho, residual)
             shared += residual
-            everyone = True
+            everyone = EVERY_VOLUME
         if n_removed < removed.shape[0]:
             removed[n_removed] = k
             rem_info[n_removed, 0] = t
@@ -350,7 +358,7 @@ def remove_candidates(
             if live_volume > 0.0:
                 factor *= 1.0 + rattlers[m] / live_volume
                 live_volume += rattlers[m]
-        everyone = True
+        everyone = max(everyone, RATTLER_FACTOR)
     return n_removed, d_radii, everyone, factor
 
 
@@ -400,4 +408,4 @@ def remove_vanished_listed(
     )  # fmt: skip
     if factor != 1.0:
         scale_live(vol, factor)
-    return n_removed, d_radii, everyone
+    return n_removed, d_radii, everyone > 0

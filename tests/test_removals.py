@@ -275,3 +275,33 @@ def test_euler_excursion_bounds_hold_and_are_tight():
         assert n1 <= e_top + slack and n1 + n2 <= excursion + slack and b1 <= e_removal + slack
         if trial == 0:
             assert n1 == pytest.approx(e_top, abs=1e-12) and n1 + n2 == pytest.approx(excursion, abs=1e-12)
+
+
+@pytest.mark.parametrize("dim", [3, 2])
+def test_rattlers_factor_scales_the_radii_to_round_off(dim):
+    """A step whose only foam-wide change is the rattlers' factor scales the radii by f^(1/3) (f^(1/2) in 2D)
+    and 1/a by its inverse instead of taking the roots again: the same volumes, the radii and 1/a within a few
+    ulp of the roots', no radius grows, the vanished stay at a = 1/a = 0, <a> to round-off."""
+    from ase_foam.integrators import N_PART, _shrunk_radii
+    from ase_foam.kernels import n_blocks
+
+    rng = np.random.default_rng(8)
+    for n in (500, 40000):  # one block, and several
+        vol = rng.weibull(2.0, n) ** dim + 1e-9
+        vol[::37] = 0.0
+        part = np.zeros((n_blocks(n), N_PART))
+        radii, inv_a = np.zeros(n), np.zeros(n)
+        _shrunk_radii(vol, radii, inv_a, dim, 1.0, True, part)  # radii and 1/a from the volumes
+        for factor in (1.0 - 1e-14, 1.0 - 3e-9, 0.5):
+            scaled = [vol.copy(), radii.copy(), inv_a.copy()]
+            rooted = [vol.copy(), radii.copy(), inv_a.copy()]
+            mean_s = _shrunk_radii(*scaled, dim, factor, False, part)
+            mean_r = _shrunk_radii(*rooted, dim, factor, True, part)
+            assert np.array_equal(scaled[0], rooted[0])
+            live = rooted[0] > 0.0
+            for k in (1, 2):
+                ulps = np.abs(scaled[k] - rooted[k])[live] / np.spacing(rooted[k][live])
+                assert ulps.max() <= 4.0
+                assert np.all(scaled[k][~live] == 0.0)
+            assert np.all(scaled[1] <= radii)
+            assert abs(mean_s / mean_r - 1.0) < 1e-15
