@@ -411,7 +411,7 @@ def _unstable(dot, dn2, dp2, k2, h, prm, fs, cnt):
 @njit(cache=True, nogil=True, inline="always")
 def _fused_eval(
     pos, radii, inv_a, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer,
-    offsets, partners, e_top, excursion, eps, xi, ripen, kp0, kv0, fs, cnt, status,
+    offsets, partners, e_top, excursion, eps, xi, ripen, kp0, kv0, fs, cnt, status, spill,
 ):  # fmt: skip
     """The fused loop's k1 at the current state: kp0 <- F/xi, kv0 <- pair flux; list rebuilt if stale.
 
@@ -420,8 +420,10 @@ def _fused_eval(
     state (:func:`_bounds_after_step`). Only when the bound reaches the
     buffer are both computed exactly, and the list is rebuilt only if the
     exact excursion exceeds the buffer: the rebuilds of the exact test, with
-    no sweep for it in most steps. Returns (offsets, partners, e_top,
-    excursion), the bounds exact where computed, 0 after a rebuild.
+    no sweep for it in most steps. ``spill``: the kernels' room for what
+    crosses blocks (:func:`ase_foam.kernels.spill_buffers`), kept by the loop
+    and grown with the list. Returns (offsets, partners, e_top, excursion,
+    spill), the bounds exact where computed, 0 after a rebuild.
     """
     if excursion + _BOUND_SLACK * (abs(excursion) + r_buffer[0]) > r_buffer[0]:
         e_top, excursion = excursion_tops(pos, radii, ref_pos, ref_rad)
@@ -431,16 +433,19 @@ def _fused_eval(
         )
         cnt[C_BUILDS] += 1
         e_top = excursion = 0.0  # the reference is this state
+        spill = kernels.spill_for(offsets, spill)
     cnt[C_EVALS] += 1
     if ripen:
         fs[F_ENERGY] = kernels.forces_flux(
-            pos, radii, inv_a, H, Hinv, ortho, dim, offsets, partners, eps, kp0, kv0, status, 1.0 / xi
+            pos, radii, inv_a, H, Hinv, ortho, dim, offsets, partners, eps, kp0, kv0, status, 1.0 / xi, spill
         )
     else:
-        fs[F_ENERGY] = kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps / xi, kp0, status) * xi
+        fs[F_ENERGY] = (
+            kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps / xi, kp0, status, spill) * xi
+        )
         kv0[:] = 0.0
     cnt[C_HAVEK1] = 1
-    return offsets, partners, e_top, excursion
+    return offsets, partners, e_top, excursion, spill
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -852,11 +857,12 @@ def _euler_loop(
     owner_start = np.empty(0, dtype=np.int64)  # the list's transpose, built at the first removal after a build
     owner_rows = np.empty(0, dtype=partners.dtype)
     owners_of_build = -1
+    spill = kernels.spill_for(offsets, kernels.spill_buffers(0, 4 if ripen else 3))
     while True:
         if cnt[C_HAVEK1] == 0:
-            offsets, partners, e_top, excursion = _fused_eval(
+            offsets, partners, e_top, excursion, spill = _fused_eval(
                 pos, radii, inv_a, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer,
-                offsets, partners, e_top, excursion, eps, xi, ripen, kp0, kv0, fs, cnt, status,
+                offsets, partners, e_top, excursion, eps, xi, ripen, kp0, kv0, fs, cnt, status, spill,
             )  # fmt: skip
             if status[0] >= 0:
                 stop = COINCIDENT
@@ -925,9 +931,9 @@ def _euler_loop(
                 stop = SPANNING
                 break
     if cnt[C_HAVEK1] == 0 and stop != COINCIDENT and stop != DIVERGED:
-        offsets, partners, e_top, excursion = _fused_eval(
+        offsets, partners, e_top, excursion, spill = _fused_eval(
             pos, radii, inv_a, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer,
-            offsets, partners, e_top, excursion, eps, xi, ripen, kp0, kv0, fs, cnt, status,
+            offsets, partners, e_top, excursion, eps, xi, ripen, kp0, kv0, fs, cnt, status, spill,
         )  # fmt: skip
     return steps, stop, offsets, partners, n_removed
 

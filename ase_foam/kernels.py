@@ -184,13 +184,11 @@ def _energy_forces_rows(pos, radii, H, Hinv, ortho, offsets, partners, eps, forc
 
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
-def energy_forces_blocks(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status, nblocks):
+def energy_forces_blocks(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status, nblocks, spill=None):
     """:func:`energy_forces` with the rows in ``nblocks`` blocks, one thread each (any thread count)."""
     n = pos.shape[0]
     bounds = _block_bounds(n, nblocks)
-    m_spill = offsets[n] if nblocks > 1 else 0
-    sj = np.empty(m_spill, dtype=np.int64)
-    sf = np.empty((m_spill, 3))
+    sj, sf = _spill_room(offsets[n] if nblocks > 1 else 0, spill, 3)
     energies = np.zeros(nblocks)
     coincident = np.zeros(nblocks, dtype=np.int64)
     spilled = np.zeros(nblocks, dtype=np.int64)
@@ -205,6 +203,32 @@ def energy_forces_blocks(pos, radii, H, Hinv, ortho, offsets, partners, eps, for
     if coincident.sum():  # rare: find the pair for the caller's error message
         _find_coincident(pos, radii, H, Hinv, ortho, offsets, partners, status)
     return energy
+
+
+@njit(cache=True, nogil=True)
+def spill_buffers(m, columns):
+    """Room (sj, sf) for ``m`` spilled entries of ``columns`` values (3: forces, 4: forces and fluxes)."""
+    return np.empty(m, dtype=np.int64), np.empty((m, columns))
+
+
+@njit(cache=True, nogil=True)
+def spill_for(offsets, spill):
+    """``spill`` if it holds every entry of the list (blocked sizes only), else a buffer a quarter larger."""
+    n = offsets.shape[0] - 1
+    m = offsets[n] if n_blocks(n) > 1 else 0
+    if spill[0].shape[0] >= m:
+        return spill
+    return spill_buffers(m + m // 4, spill[1].shape[1])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _spill_room(m, spill, columns):
+    """The caller's spill buffers where they hold ``m`` entries, fresh ones otherwise."""
+    if spill is not None:
+        sj, sf = spill
+        if sj.shape[0] >= m and sf.shape[0] >= m and sf.shape[1] == columns:
+            return sj, sf
+    return spill_buffers(m, columns)
 
 
 @njit(cache=True, nogil=True)
@@ -224,7 +248,7 @@ def _join_blocks(offsets, bounds, energies, spilled, sj, sf, forces, flux):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status):
+def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status, spill=None):
     """Total energy; ``forces`` (N, 3) is overwritten with the total force on each bubble.
 
     The list is walked in chunks of :data:`CHUNK` entries, each in three
@@ -239,11 +263,13 @@ def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, st
     From N = 2 * BLOCK_ROWS on, rows go in :func:`n_blocks` blocks over the
     threads numba is given (:func:`energy_forces_blocks`); the sums then
     differ from the serial loop's at round-off, the same for any thread count.
+    ``spill``: optional room (sj, sf) for the forces spilled across blocks
+    (:func:`spill_buffers` with 3 columns), kept by a caller that loops.
     """
     n = pos.shape[0]
     nblocks = n_blocks(n)
     if nblocks > 1:
-        return energy_forces_blocks(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status, nblocks)
+        return energy_forces_blocks(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status, nblocks, spill)
     # one block: the serial loop, without a parallel launch (~10 us, a quarter of the loop at N = 1e3)
     none_j = np.empty(0, dtype=np.int64)
     none_f = np.empty((0, 3))
@@ -496,14 +522,13 @@ def _forces_flux_rows(
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
 def forces_flux_blocks(
-    pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, status, force_scale, nblocks
-):
+    pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, status, force_scale, nblocks,
+    spill=None,
+):  # fmt: skip
     """:func:`forces_flux` with the rows in ``nblocks`` blocks, one thread each (any thread count)."""
     n = pos.shape[0]
     bounds = _block_bounds(n, nblocks)
-    m_spill = offsets[n] if nblocks > 1 else 0
-    sj = np.empty(m_spill, dtype=np.int64)
-    sf = np.empty((m_spill, 4))
+    sj, sf = _spill_room(offsets[n] if nblocks > 1 else 0, spill, 4)
     energies = np.zeros(nblocks)
     coincident = np.zeros(nblocks, dtype=np.int64)
     spilled = np.zeros(nblocks, dtype=np.int64)
@@ -523,8 +548,9 @@ def forces_flux_blocks(
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def forces_flux(
-    pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, status, force_scale=1.0
-):
+    pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, status, force_scale=1.0,
+    spill=None,
+):  # fmt: skip
     """Energy, forces and the nearest-neighbour ripening flux in one pass.
 
     ``flux[i]`` receives sum_j (1/a_i - 1/a_j) A_ij over contacts, the bracketed
@@ -539,13 +565,16 @@ def forces_flux(
     with branches.
 
     Blocked over threads like :func:`energy_forces` from N = 2 * BLOCK_ROWS on.
+    ``spill``: optional (sj, sf) room for the forces and fluxes spilled across
+    blocks (:func:`spill_buffers`), which a caller that loops keeps: a fresh
+    one costs page faults every call (~4 ns per bubble at N = 1e6).
     """
     n = pos.shape[0]
     nblocks = n_blocks(n)
     if nblocks > 1:
         return forces_flux_blocks(
             pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, status, force_scale,
-            nblocks,
+            nblocks, spill,
         )  # fmt: skip
     none_j = np.empty(0, dtype=np.int64)
     none_f = np.empty((0, 4))

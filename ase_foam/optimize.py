@@ -181,6 +181,7 @@ def fire_steps(
     top1 = radii.max() if n > 0 else 0.0
     # from N = 2 * BLOCK_ROWS on the vector updates run in the kernels' row blocks over the threads
     nb = n_blocks(n)
+    spill = kernels.spill_for(offsets, kernels.spill_buffers(0, 3))  # kept: a fresh one faults its pages each call
     while True:
         # convergence before every step, as ASE's irun
         if _max_force(forces, nb) < fmax:
@@ -254,7 +255,9 @@ def fire_steps(
         steps += 1
         if rebuilt:
             n_builds += 1
-        energy = kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status)
+        if rebuilt:
+            spill = kernels.spill_for(offsets, spill)
+        energy = kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status, spill)
         if status[0] >= 0:
             stop = COINCIDENT
             break

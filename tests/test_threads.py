@@ -196,3 +196,30 @@ def test_blocked_euler_with_removals_follows_the_generic_path(big_foam, monkeypa
     assert dyn.vol.sum() == pytest.approx(ref.vol.sum(), rel=1e-13)
     # the fused loop decides its rebuilds on bounds, made exact near the buffer: the exact test's rebuilds
     assert dyn.n_rebuilds == ref.n_rebuilds > 1
+
+
+def test_kept_spill_room_gives_the_same_bits(listed):
+    """A caller's spill buffers (kept across calls, so that their pages are not faulted again) give the
+    fresh buffers' forces and fluxes to the bit; too small or of the wrong width, the kernels take fresh ones."""
+    pos, radii, box, nl = listed
+    n = len(radii)
+    e_ref, f_ref = _forces(listed, 2)
+    _, ff_ref, q_ref = _flux(listed, 2)
+    m = nl.offsets[n]
+    status = np.full(2, -1, dtype=np.int64)
+    for room in (m, m // 100, 0):
+        for columns in (3, 4):
+            spill = kernels.spill_buffers(room, columns)
+            spill[1][:] = np.nan  # what a kept buffer holds from before must not matter
+            f = np.zeros((n, 3))
+            e = kernels.energy_forces(pos, radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, f,
+                                      status, spill)  # fmt: skip
+            assert e == e_ref and np.array_equal(f, f_ref)
+            f, q = np.zeros((n, 3)), np.zeros(n)
+            kernels.forces_flux(pos, radii, 1.0 / radii, box.H, box.Hinv, box.ortho, 3, nl.offsets, nl.partners,
+                                1.0, f, q, status, 1.0, spill)  # fmt: skip
+            assert np.array_equal(f, ff_ref) and np.array_equal(q, q_ref)
+    grown = kernels.spill_for(nl.offsets, kernels.spill_buffers(0, 4))
+    assert grown[0].shape[0] >= m and grown[1].shape == (grown[0].shape[0], 4)
+    kept = kernels.spill_for(nl.offsets, grown)
+    assert all(np.shares_memory(a, b) for a, b in zip(kept, grown, strict=True))
