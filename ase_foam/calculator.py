@@ -27,7 +27,7 @@ from .geometry import (
     get_radii,
     make_box,
 )
-from .neighbors import _MOVED_FIELDS, VerletList, moved_positions, put_rows, same_array, take_rows
+from .neighbors import _MOVED_FIELDS, VerletList, put_rows, same_array, take_rows
 from .threads import check_threads, using_threads
 
 
@@ -431,23 +431,16 @@ class BubbleCalculator(Calculator):
         """The pass and the kernel of :meth:`_positions_call`; None where radii or numbers changed."""
         res = self._moved_res
         nl = fast.nl
-        moved_positions(
-            new,
-            snap.positions,
-            fast.work,
-            fast.order,
-            fast.radii,
-            nl.ref_positions,
-            nl.ref_radii,
-            fast.box.dim,
-            r_new,
-            snap.arrays[RADII],
-            atoms.numbers,
-            snap.numbers,
-            fast.excursion,
-            nl.r_buffer,
-            res,
-        )
+        box = fast.box
+        # sorted rows go to the calculator's own buffer, never handed out; the kernel sets every row
+        forces = fast.row_forces if len(fast.order) else np.empty((len(fast.radii), 3))
+        status = self._moved_status
+        eps = float(self.parameters["epsilon"])
+        energy, ran = kernels.moved_energy_forces(
+            new, snap.positions, fast.work, fast.order, fast.radii, nl.ref_positions, nl.ref_radii, box.dim, r_new,
+            snap.arrays[RADII], atoms.numbers, snap.numbers, fast.excursion, nl.r_buffer, fast.z_tol,
+            box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, eps, forces, status, res,
+        )  # fmt: skip
         if res[6]:  # radii or numbers changed: the general path (its check_state sees them)
             return None
         snap.info = dict(atoms.info)
@@ -456,31 +449,19 @@ class BubbleCalculator(Calculator):
         self.results = {}
         rebuild = bool(res[5]) and res[4] > nl.r_buffer  # a bound (res[5] = 0) is below r_buffer
         fast.excursion = 0.0 if rebuild else res[4]
-        if res[1] or (fast.box.dim == 2 and res[3] - res[2] > fast.z_tol) or (rebuild and len(fast.order)):
+        if res[1] or (box.dim == 2 and res[3] - res[2] > fast.z_tol) or (rebuild and len(fast.order)):
             # the general path with the copy as refilled: its checks name the problem, its sort is made afresh
             self._moved = None
             self._calculate_snapped(atoms, name, ["positions"])
             return self.results[name]
-        pos = fast.work if len(fast.work) else snap.positions
-        box = fast.box
-        if rebuild:
-            nl.build(pos, fast.radii, box)
-        # the kernel sets every row; sorted rows go to the calculator's own buffer, never handed out
-        forces = fast.row_forces if len(fast.order) else np.empty((len(fast.radii), 3))
-        status = self._moved_status
-        status[0] = status[1] = -1
-        energy = kernels.energy_forces(
-            pos,
-            fast.radii,
-            box.H,
-            box.Hinv,
-            box.ortho,
-            nl.offsets,
-            nl.partners,
-            float(self.parameters["epsilon"]),
-            forces,
-            status,
-        )
+        if not ran:  # a rebuild first (or nothing moved, and the results were not kept)
+            pos = fast.work if len(fast.work) else snap.positions
+            if rebuild:
+                nl.build(pos, fast.radii, box)
+            status[0] = status[1] = -1
+            energy = kernels.energy_forces(
+                pos, fast.radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, eps, forces, status
+            )
         self.n_kernel_calls += 1
         if len(fast.order):
             if status[0] >= 0:

@@ -26,7 +26,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .neighbors import BLOCK_ROWS, MAX_BLOCKS, _block_bounds, min_image, n_blocks  # noqa: F401
+from .neighbors import BLOCK_ROWS, MAX_BLOCKS, _block_bounds, min_image, moved_positions, n_blocks  # noqa: F401
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -279,6 +279,33 @@ def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, st
     if coincident:
         _find_coincident(pos, radii, H, Hinv, ortho, offsets, partners, status)
     return energy
+
+
+@njit(cache=True, nogil=True)
+def moved_energy_forces(
+    new, snap, work, order, radii, ref_pos, ref_rad, dim, r_new, r_old, z_new, z_old, excursion, r_buffer, z_tol,
+    H, Hinv, ortho, offsets, partners, eps, forces, status, res,
+):  # fmt: skip
+    """A calculator call in which at most the positions moved: :func:`ase_foam.neighbors.moved_positions`, then
+    :func:`energy_forces` on the kernels' rows (``work``, or ``snap`` where empty) where that pass leaves nothing
+    to decide, in one call from Python (a dispatch costs ~1-2 us, a tenth of the pair loop at N = 1e3).
+
+    Returns (energy, whether the kernel ran). It does not run where nothing
+    moved, a position is not finite, radii or numbers changed, a 2D foam
+    left its plane by more than ``z_tol``, or the list must be rebuilt: the
+    caller decides those from ``res`` as after :func:`moved_positions`.
+    """
+    moved_positions(new, snap, work, order, radii, ref_pos, ref_rad, dim, r_new, r_old, z_new, z_old, excursion,
+                    r_buffer, res)  # fmt: skip
+    if res[0] == 0.0 or res[1] != 0.0 or res[6] != 0.0 or (res[5] != 0.0 and res[4] > r_buffer):
+        return 0.0, False
+    if dim == 2 and res[3] - res[2] > z_tol:
+        return 0.0, False
+    status[0] = -1
+    status[1] = -1
+    energy = energy_forces(work if work.shape[0] > 0 else snap, radii, H, Hinv, ortho, offsets, partners, eps,
+                           forces, status)  # fmt: skip
+    return energy, True
 
 
 @njit(cache=True, nogil=True)
