@@ -24,7 +24,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from llvmlite import ir
+from llvmlite.binding import llvm_version_info
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from .neighbors import BLOCK_ROWS, MAX_BLOCKS, _block_bounds, min_image, moved_positions, n_blocks  # noqa: F401
 
@@ -40,6 +44,39 @@ def _contact(r2, s, eps):
     inv_sr = 1.0 / (s * r)
     ov = (s - r) * (r * inv_sr)
     return 0.5 * eps * ov * ov, eps * ov * inv_sr
+
+
+# the intrinsic's name takes its pointer type: opaque from LLVM 15 on, i8* before
+_PREFETCH_INTRINSIC = "llvm.prefetch.p0" if llvm_version_info[0] >= 15 else "llvm.prefetch.p0i8"
+
+
+@intrinsic
+def prefetch_row(typingctx, arr, row):
+    """Hint the cache to fetch ``arr[row]`` (the row's first element; a hint: never faults, changes nothing)."""
+
+    def codegen(context, builder, sig, args):
+        aryty = sig.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        zero = context.get_constant(types.intp, 0)
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]] + [zero] * (aryty.ndim - 1),
+                                       wraparound=False)  # fmt: skip
+        i8p = ir.PointerType(ir.IntType(8))
+        i32 = ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, _PREFETCH_INTRINSIC)
+        builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])  # read, keep, data
+        return context.get_dummy_value()
+
+    return types.void(arr, types.intp), codegen
+
+
+# From about this many bubbles on the gathers of the partners' rows wait on memory (the
+# state is far larger than L2), and the gather loop asks for the rows of the entry
+# PREFETCH ahead: the kernels at N = 1e6 cost 10-13% less (flux 88 -> 76, forces 68 ->
+# 61 ns per bubble); at N = 1e5, whose Z-ordered partners are mostly in cache still, a
+# prefetch gains nothing and costs 1-2%.
+PREFETCH_MIN = 200_000
+PREFETCH = 64
 
 
 # Pairs are processed in chunks of CHUNK list entries, across row boundaries: rows of
@@ -59,14 +96,24 @@ def _gather_chunk(
     and 1/a_i - 1/a_j into (ba, bj, bq), in the same loop: a second gather
     loop costs the flux kernel ~8 ns per bubble (measured at N = 1e4). Returns
     the owner of the last entry (rows are in order: the owner only ever
-    advances, and the next chunk starts its search there).
+    advances, and the next chunk starts its search there). From
+    :data:`PREFETCH_MIN` bubbles on it asks the cache for the rows of the
+    entry :data:`PREFETCH` ahead (a hint: the results are the same).
     """
     end = offsets[i + 1]
+    ahead = PREFETCH if pos.shape[0] >= PREFETCH_MIN else 0
+    last = partners.shape[0] - 1
     for q in range(m):
         p = p0 + q
         while end <= p:
             i += 1
             end = offsets[i + 1]
+        if ahead:
+            k = partners[min(p + ahead, last)]
+            prefetch_row(pos, k)
+            prefetch_row(radii, k)
+            if flux:
+                prefetch_row(inv_radii, k)
         j = partners[p]
         bi[q] = i
         dx = pos[i, 0] - pos[j, 0]

@@ -184,3 +184,24 @@ def test_batched_hessian_product_is_bit_identical_to_the_row_loop(name, atoms):
     row_by_row_matvec(*args, ref)
     kernels.hessian_matvec(*args, out)
     assert np.abs(ref).max() > 0 and np.array_equal(out, ref)
+
+
+def test_prefetching_kernels_at_large_n_match_the_row_loop():
+    """From PREFETCH_MIN bubbles on the gathers ask the cache for rows ahead (a hint, up to the list's last
+    entry): energy, forces and the pair flux are the row-by-row loop's (to the blocks' round-off)."""
+    atoms = random_foam(kernels.PREFETCH_MIN + 100, phi=0.75, seed=12)
+    pos, radii, box, nl = _listed(atoms, 0.3)
+    n = len(radii)
+    assert kernels.n_blocks(n) > 1
+    f_ref = np.zeros((n, 3))
+    e_ref = row_by_row(pos, radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, f_ref)
+    status = np.full(2, -1, dtype=np.int64)
+    f = np.zeros((n, 3))
+    e = kernels.energy_forces(pos, radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, f, status)
+    scale = np.abs(f_ref).max()
+    assert abs(e / e_ref - 1.0) < 1e-12 and np.abs(f - f_ref).max() < 1e-12 * scale
+    ff, q = np.zeros((n, 3)), np.zeros(n)
+    e2 = kernels.forces_flux(pos, radii, 1.0 / radii, box.H, box.Hinv, box.ortho, 3, nl.offsets, nl.partners, 1.0,
+                             ff, q, status)  # fmt: skip
+    assert e2 == e and np.array_equal(ff, f)
+    assert status[0] < 0 and abs(q.sum()) < 1e-9 * np.abs(q).sum()  # antisymmetric: sums to zero
