@@ -100,20 +100,20 @@ def _gather_chunk(
     :data:`PREFETCH_MIN` bubbles on it asks the cache for the rows of the
     entry :data:`PREFETCH` ahead (a hint: the results are the same).
     """
+    if pos.shape[0] >= PREFETCH_MIN:  # a loop of its own: the gather loop stays as it is at small N
+        last = partners.shape[0] - 1
+        for q in range(m):
+            k = partners[min(p0 + q + PREFETCH, last)]
+            prefetch_row(pos, k)
+            prefetch_row(radii, k)
+            if flux:
+                prefetch_row(inv_radii, k)
     end = offsets[i + 1]
-    ahead = PREFETCH if pos.shape[0] >= PREFETCH_MIN else 0
-    last = partners.shape[0] - 1
     for q in range(m):
         p = p0 + q
         while end <= p:
             i += 1
             end = offsets[i + 1]
-        if ahead:
-            k = partners[min(p + ahead, last)]
-            prefetch_row(pos, k)
-            prefetch_row(radii, k)
-            if flux:
-                prefetch_row(inv_radii, k)
         j = partners[p]
         bi[q] = i
         dx = pos[i, 0] - pos[j, 0]

@@ -664,18 +664,21 @@ def peers_section(lines):
         "the loop carries bounds on it (last value + the largest step + the largest growth) and computes it "
         "exactly only when a bound reaches the buffer, so the rebuilds are those of the exact test. Removals "
         "stay in the loop: the pass hands over the bubbles that vanished and the live volume, contacts come "
-        "from the list, and the rattlers' factor goes into one blocked pass over volumes and radii. What is "
-        "left, besides the flux kernel, is the list rebuild (~9 ns per step at N = 1e4, goal 6's breakdown). "
-        "Each row of the build now scans the columns of cells around it, a column's cells being one run of the "
-        "sorted copies, in one branch-free loop per column (625 -> 510 ns per bubble, the same lists).",
+        "from the list, and the rattlers' factor f is applied by one blocked pass of products: V f, a f^(1/3), "
+        "(1/a) f^(-1/3), R(fV) to within 2 ulp (1-1.5 ns per bubble, against 7-8 ns for the roots). What is "
+        "left, besides the flux kernel, is the list rebuild (goal 6's breakdown). Each row of the build scans "
+        "the columns of cells around it, a column's cells being one run of the sorted copies, with no branch: "
+        "the tests of a run in their own loop, which LLVM vectorises (unsigned indices, the sorted copies by "
+        "component), then the writes, and the row's gaps to the cells computed once (625 -> 510 -> 400 ns per "
+        "bubble over the last two sessions, the same lists).",
         "* **3 (`get_forces`):** a call in which only the positions moved (an optimiser's or a dynamics' "
-        "call through ASE) is answered by one numba pass and the kernel: the pass compares the positions with "
+        "call through ASE) is answered by one numba call, the pass then the kernel: the pass compares the positions with "
         "the calculator's copy and refills it, checks that they are finite, that radii and numbers did not "
         "change, and bounds the Verlet excursion by its last value plus twice the largest step (computed "
-        "exactly only when the bound reaches the buffer). What is left: that pass (~3-4 ns per bubble), the "
-        "copy of the returned forces that ASE's contract asks for, ~5 us of Python and numba dispatch per "
-        "call (what keeps N = 1e3 above 1.2x), and at N = 1e5 the pass's memory traffic, which the kernel "
-        "pays after it.",
+        "exactly only when the bound reaches the buffer). What is left: that pass (~3-4 ns per bubble at N = "
+        "1e4, ~7.5 at 1e5, where it streams the user's positions, the copy, radii and numbers from beyond "
+        "L2), the copy of the returned forces that ASE's contract asks for (~2 ns at 1e5), and ~4 us of "
+        "Python and one numba dispatch per call (what keeps N = 1e3 above 1.2x).",
         "* **4 (input order):** scattered input (consecutive bubbles more than 8 mean radii apart, N >= 32768) is "
         "computed in Z-order and answered in the user's order; the permutation costs a gather of the positions "
         "and a scatter of the forces per call, random accesses both. FIRE and the dynamics take the user's "
@@ -719,8 +722,11 @@ def step_parts_text() -> str:
         f"{small['flux_kernel_ns']:.0f} ns, as the state no longer fits in cache. List rebuilds: "
         f"{big['build_ns']:.0f} ns per bubble each, {every(big)} at N = 1e6 against {every(small)} at N = 1e4 "
         f"(the largest of 1e6 excursions reaches the buffer sooner): ~{per_step(big):.0f} against "
-        f"~{per_step(small):.0f} ns per step. Removals: each step with vanishing rattlers scales every volume "
-        "and recomputes every radius, in one blocked pass over volumes, radii and 1/a."
+        f"~{per_step(small):.0f} ns per step. From N = 2e5 on the kernels' gather loop asks the cache for the "
+        "partner rows of the entry 64 ahead (an LLVM prefetch; the same results), which took the flux kernel "
+        "at N = 1e6 from 88 to 76 ns and the force kernel from 68 to 61 (at N = 1e5 it gains nothing). "
+        "Removals: each step with vanishing rattlers scales every volume, radius and 1/a, one blocked pass "
+        "of products over the foam (~1.5 ns per bubble)."
     )
 
 
