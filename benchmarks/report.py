@@ -688,8 +688,9 @@ def peers_section(lines):
         "pass over the bubbles, and its removal step's radius pass, all run in the same row blocks. What stays "
         "serial: the kernels' join of the forces spilled across blocks (7% of the pairs at N = 1e5), the list "
         "build's binning and its transpose for the removals (once per build), and in a step where bubbles "
-        "vanish the search of their contacts (O(contacts) each). The Euler step lost some of its speed-up "
-        "(1.79x before) as its parallel pass got cheaper and these parts weigh more.",
+        "vanish the search of their contacts (O(contacts) each). The Euler step's speed-up moves with these "
+        "parts' weight: 1.79x, then 1.68x as its parallel pass got cheaper, and 1.74x with the removal step's "
+        "products in place of its roots (this host's runs scatter by about +-0.05x).",
         step_parts_text(),
         "",
         "",
