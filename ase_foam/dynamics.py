@@ -331,8 +331,11 @@ class RipeningDynamics(StopReason, MolecularDynamics):
 
     def _allocate(self, rebuild: bool = True) -> None:
         n = len(self.pos)
-        self.kp = np.zeros((4, n, 3))
-        self.kv = np.zeros((4, n))
+        # the stage slopes live in flat buffers, so that a removal compacts them in place (_compact)
+        self._kp_flat = np.zeros(4 * n * 3)
+        self._kv_flat = np.zeros(4 * n)
+        self.kp = self._kp_flat.reshape(4, n, 3)
+        self.kv = self._kv_flat.reshape(4, n)
         self.ypos = np.zeros((n, 3))
         self.yvol = np.zeros(n)
         self.rad_before = np.zeros(n)
@@ -668,6 +671,7 @@ class RipeningDynamics(StopReason, MolecularDynamics):
             t, a_last = when.get(k, (t_now, float(self.rad_before[k])))
             self.removals.append((t, int(self.ids[k]), a_last))
         keep = self.vol > 0.0
+        n = len(keep)
         self.nl.drop(keep)
         self.pos = np.ascontiguousarray(self.pos[keep])
         self.vol = np.ascontiguousarray(self.vol[keep])
@@ -675,14 +679,23 @@ class RipeningDynamics(StopReason, MolecularDynamics):
         self.ids = self.ids[keep]
         del self.atoms[gone.tolist()]
         self._sync_atoms()
-        have_k1, mean_a = self.cnt[I.C_HAVEK1], self.fs[I.F_MEANA]
-        kp, kv, dprev = self.kp[:, keep], self.kv[:, keep], self.dprev[keep]
-        self._allocate(rebuild=False)
-        self.kp[:] = kp
-        self.kv[:] = kv
-        self.dprev[:] = dprev
-        self.cnt[I.C_HAVEK1] = have_k1
-        self.fs[I.F_MEANA] = mean_a  # the loop's <a> of the live bubbles
+        # The stage slopes and scratch shrink in place: a fresh zeroed set of them (4 stages of
+        # slopes) cost ~20 ms per call at N = 1e5, more than 20 Euler steps, paid at every
+        # observer call of a run whose bubbles vanish.
+        live = np.flatnonzero(keep)
+        m = len(live)
+        I.compact_stages(self._kp_flat, n, live, 3)
+        I.compact_stages(self._kv_flat, n, live, 1)
+        self.kp = self._kp_flat[: 4 * m * 3].reshape(4, m, 3)
+        self.kv = self._kv_flat[: 4 * m].reshape(4, m)
+        self.dprev = np.ascontiguousarray(self.dprev[keep])
+        for name in ("ypos", "yvol", "rad_before"):  # scratch: zeroed as when allocated
+            shrunk = getattr(self, name)[:m]
+            shrunk[:] = 0.0
+            setattr(self, name, shrunk)
+        self.removed[:] = 0
+        self.rem_info[:] = 0.0
+        self.status[:] = -1
         self.calc.results = {}
         self.calc.atoms = None
 

@@ -584,6 +584,23 @@ def _euler_bubbles_blocks(
 
 
 @njit(cache=True, nogil=True)
+def compact_stages(flat, n, live, width):
+    """Keep the rows ``live`` (ascending) of the 4 stages of (4, n, width) slopes in ``flat``, in place.
+
+    Afterwards ``flat[:4 * m * width]`` holds the (4, m, width) array of the
+    kept rows, m = len(live). Every row moves to an index no later than its
+    own and the copy goes forward, so it never overwrites a row still to move.
+    """
+    m = live.shape[0]
+    for s in range(4):
+        for k in range(m):
+            src = (s * n + live[k]) * width
+            dst = (s * m + k) * width
+            for c in range(width):
+                flat[dst + c] = flat[src + c]
+
+
+@njit(cache=True, nogil=True)
 def _merge_blocks(part):
     """The whole pass's diagnostics from the blocks', summed in block order (one block: its own values)."""
     dot = dn2 = dp2 = k2 = sum_a = 0.0

@@ -305,3 +305,20 @@ def test_rattlers_factor_scales_the_radii_to_round_off(dim):
                 assert np.all(scaled[k][~live] == 0.0)
             assert np.all(scaled[1] <= radii)
             assert abs(mean_s / mean_r - 1.0) < 1e-15
+
+
+def test_stage_slopes_compact_in_place_as_fancy_indexing():
+    """A removal shrinks the integrators' (4, n, width) stage slopes in their flat buffer: the kept rows of
+    every stage, in order, as numpy's fancy indexing gives them (the dynamics' _compact)."""
+    from ase_foam.integrators import compact_stages
+
+    rng = np.random.default_rng(3)
+    n = 50
+    for width in (3, 1):
+        flat = rng.standard_normal(4 * n * width)
+        ref = flat.reshape(4, n, width).copy()
+        for live in (np.arange(n), np.flatnonzero(rng.random(n) > 0.3), np.array([0, n - 1]), np.array([n - 1])):
+            buf = flat.copy()
+            compact_stages(buf, n, live, width)
+            m = len(live)
+            assert np.array_equal(buf[: 4 * m * width].reshape(4, m, width), ref[:, live])
