@@ -684,10 +684,11 @@ class RipeningDynamics(StopReason, MolecularDynamics):
         # observer call of a run whose bubbles vanish.
         live = np.flatnonzero(keep)
         m = len(live)
-        I.compact_stages(self._kp_flat, n, live, 3)
-        I.compact_stages(self._kv_flat, n, live, 1)
-        self.kp = self._kp_flat[: 4 * m * 3].reshape(4, m, 3)
-        self.kv = self._kv_flat[: 4 * m].reshape(4, m)
+        stages = self.kp.shape[0]
+        I.compact_stages(self._kp_flat, stages, n, live, 3)
+        I.compact_stages(self._kv_flat, stages, n, live, 1)
+        self.kp = self._kp_flat[: stages * m * 3].reshape(stages, m, 3)
+        self.kv = self._kv_flat[: stages * m].reshape(stages, m)
         self.dprev = np.ascontiguousarray(self.dprev[keep])
         for name in ("ypos", "yvol", "rad_before"):  # scratch: zeroed as when allocated
             shrunk = getattr(self, name)[:m]

@@ -584,15 +584,16 @@ def _euler_bubbles_blocks(
 
 
 @njit(cache=True, nogil=True)
-def compact_stages(flat, n, live, width):
-    """Keep the rows ``live`` (ascending) of the 4 stages of (4, n, width) slopes in ``flat``, in place.
+def compact_stages(flat, stages, n, live, width):
+    """Keep the rows ``live`` (ascending) of (stages, n, width) slopes held in ``flat``, in place.
 
-    Afterwards ``flat[:4 * m * width]`` holds the (4, m, width) array of the
-    kept rows, m = len(live). Every row moves to an index no later than its
-    own and the copy goes forward, so it never overwrites a row still to move.
+    Afterwards ``flat[:stages * m * width]`` holds the (stages, m, width)
+    array of the kept rows, m = len(live). Every row moves to an index no
+    later than its own and the copy goes forward, so it never overwrites a
+    row still to move.
     """
     m = live.shape[0]
-    for s in range(4):
+    for s in range(stages):
         for k in range(m):
             src = (s * n + live[k]) * width
             dst = (s * m + k) * width

@@ -255,7 +255,6 @@ def fire_steps(
         steps += 1
         if rebuilt:
             n_builds += 1
-        if rebuilt:
             spill = kernels.spill_for(offsets, spill)
         energy = kernels.energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status, spill)
         if status[0] >= 0:

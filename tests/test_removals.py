@@ -319,6 +319,6 @@ def test_stage_slopes_compact_in_place_as_fancy_indexing():
         ref = flat.reshape(4, n, width).copy()
         for live in (np.arange(n), np.flatnonzero(rng.random(n) > 0.3), np.array([0, n - 1]), np.array([n - 1])):
             buf = flat.copy()
-            compact_stages(buf, n, live, width)
+            compact_stages(buf, 4, n, live, width)
             m = len(live)
             assert np.array_equal(buf[: 4 * m * width].reshape(4, m, width), ref[:, live])
