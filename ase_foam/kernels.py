@@ -79,14 +79,62 @@ PREFETCH_MIN = 200_000
 PREFETCH = 64
 
 
+# From this many bubbles on the force loop takes its owners from _chunk_owners and adds
+# each entry to its owner in list order (see _energy_forces_rows); the flux loop always does
+MARKS_MIN = 10_000
+
+
 # Pairs are processed in chunks of CHUNK list entries, across row boundaries: rows of
 # the half list hold ~4 pairs in 3D, too few to fill a vector register, a chunk fills many.
 CHUNK = 64
 
 
+@njit(cache=True, nogil=True)
+def _prefetch_chunk(pos, radii, inv_radii, partners, p0, m, flux):
+    """Ask the cache for the rows of the partners :data:`PREFETCH` entries ahead of entries p0 .. p0+m-1."""
+    last = partners.shape[0] - 1
+    for q in range(m):
+        k = partners[min(p0 + q + PREFETCH, last)]
+        prefetch_row(pos, k)
+        prefetch_row(radii, k)
+        if flux:
+            prefetch_row(inv_radii, k)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _chunk_owners(offsets, p0, m, i, bi, mark):
+    """Owners of list entries p0 .. p0+m-1 into ``bi``; ``i``: a row at or before the first one's owner.
+
+    A loop over entries that steps the owner when a row ends mispredicts once
+    per row (~4 list entries in 3D). Here the rows that end inside the chunk
+    are marked at their end (one loop over rows, which mispredicts once per
+    chunk), and the owners are a running sum of the marks (no branch). With
+    each entry then added to its owner in list order (no branch either), the
+    force loop costs 10-15% less from N = 1e4 on and the flux loop 5-14%
+    (measured at N = 1e4-1e6). Empty rows add to the same mark and are stepped
+    over. Returns the owner of the last entry.
+    """
+    while offsets[i + 1] <= p0:
+        i += 1
+    for q in range(m + 1):
+        mark[q] = 0
+    end = p0 + m
+    k = i
+    e = offsets[k + 1]
+    while e < end:
+        mark[e - p0] += 1
+        k += 1
+        e = offsets[k + 1]
+    for q in range(m):
+        i += mark[q]
+        bi[q] = i
+    return i
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _gather_chunk(
-    pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, inv_radii, ba, bj, bq, flux
+    pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, inv_radii, ba, bj, bq, flux, marks,
+    mark,
 ):  # fmt: skip
     """Owners, separations r_i - r_j and a_i + a_j of list entries p0 .. p0+m-1.
 
@@ -96,26 +144,25 @@ def _gather_chunk(
     and 1/a_i - 1/a_j into (ba, bj, bq), in the same loop: a second gather
     loop costs the flux kernel ~8 ns per bubble (measured at N = 1e4). Returns
     the owner of the last entry (rows are in order: the owner only ever
-    advances, and the next chunk starts its search there). From
+    advances, and the next chunk starts its search there). The owners come
+    from :func:`_chunk_owners` with ``marks`` (room ``mark``), else from a
+    loop that steps them as rows end. From
     :data:`PREFETCH_MIN` bubbles on it asks the cache for the rows of the
     entry :data:`PREFETCH` ahead (a hint: the results are the same).
     """
-    if pos.shape[0] >= PREFETCH_MIN:  # a loop of its own: the gather loop stays as it is at small N
-        last = partners.shape[0] - 1
-        for q in range(m):
-            k = partners[min(p0 + q + PREFETCH, last)]
-            prefetch_row(pos, k)
-            prefetch_row(radii, k)
-            if flux:
-                prefetch_row(inv_radii, k)
+    if pos.shape[0] >= PREFETCH_MIN:  # a call of its own: the gather loop stays as it is at small N
+        _prefetch_chunk(pos, radii, inv_radii, partners, p0, m, flux)
+    last = _chunk_owners(offsets, p0, m, i, bi, mark) if marks else i
     end = offsets[i + 1]
     for q in range(m):
-        p = p0 + q
-        while end <= p:
-            i += 1
-            end = offsets[i + 1]
-        j = partners[p]
-        bi[q] = i
+        if marks:
+            i = bi[q]
+        else:  # step the owner as rows end
+            while end <= p0 + q:
+                i += 1
+                end = offsets[i + 1]
+            bi[q] = i
+        j = partners[p0 + q]
         dx = pos[i, 0] - pos[j, 0]
         dy = pos[i, 1] - pos[j, 1]
         dz = pos[i, 2] - pos[j, 2]
@@ -131,7 +178,7 @@ def _gather_chunk(
             ba[q] = ai
             bj[q] = aj
             bq[q] = inv_radii[i] - inv_radii[j]
-    return i
+    return last if marks else i
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -143,18 +190,28 @@ def _box_image(dx, dy, dz, box):
 
 
 @njit(cache=True, nogil=True, inline="always", error_model="numpy")
-def _energy_forces_rows(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, r0, r1, sj, sf):
+def _energy_forces_rows(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, r0, r1, sj, sf, marks):
     """:func:`energy_forces` over rows r0 .. r1-1: forces on bubbles outside them go to (sj, sf).
+
+    With ``marks`` the owners come from :func:`_chunk_owners` and each entry
+    adds its force to its owner, then to its partner, in list order (no branch
+    per row); without, the owner's force is summed in registers and added when
+    its row ends, as the row-by-row loop does. The first costs 10-15% less
+    from N = 1e4 on, the second 15-20% less at N = 1e3, where the force loop's
+    arithmetic is too short to hide the marks' running sum (measured;
+    :data:`MARKS_MIN`). Call it with ``marks`` a constant: each inlined copy
+    then has the other scheme's branches folded away (a run-time flag costs
+    ~20% at N = 1e3). Both are bit-identical to their row loop (tested).
 
     Returns (energy, coincident pairs, end of the spill, which starts at offsets[r0]).
     """
     box = (H[0, 0], H[1, 1], H[2, 2], Hinv[0, 0], Hinv[1, 1], Hinv[2, 2])
     bi = np.empty(CHUNK, dtype=np.int64)
+    mark = np.empty(CHUNK + 1, dtype=np.int64)
     bx = np.empty(CHUNK)
     by = np.empty(CHUNK)
     bz = np.empty(CHUNK)
     bs = np.empty(CHUNK)
-    bg = np.empty(CHUNK)
     for i in range(r0, r1):
         forces[i, 0] = 0.0
         forces[i, 1] = 0.0
@@ -165,8 +222,6 @@ def _energy_forces_rows(pos, radii, H, Hinv, ortho, offsets, partners, eps, forc
     p_hi = offsets[r1]
     spill = p_lo
     i = r0
-    # the owner's force is summed in registers and added once per row, in the order of a
-    # row-by-row loop: forces are bit-identical to it (and so are trajectories)
     owner = r0
     fxi = 0.0
     fyi = 0.0
@@ -174,17 +229,15 @@ def _energy_forces_rows(pos, radii, H, Hinv, ortho, offsets, partners, eps, forc
     for p0 in range(p_lo, p_hi, CHUNK):
         m = min(CHUNK, p_hi - p0)
         i = _gather_chunk(
-            pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, radii, bs, bs, bs, False
-        )
+            pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, radii, bs, bs, bs, False,
+            marks, mark,
+        )  # fmt: skip
         for q in range(m):
             dx = bx[q]
             dy = by[q]
             dz = bz[q]
             if ortho:
                 dx, dy, dz = _box_image(dx, dy, dz, box)
-                bx[q] = dx
-                by[q] = dy
-                bz[q] = dz
             r2 = dx * dx + dy * dy + dz * dz
             s = bs[q]
             r = np.sqrt(r2)
@@ -193,26 +246,33 @@ def _energy_forces_rows(pos, radii, H, Hinv, ortho, offsets, partners, eps, forc
             coincident += r2 == 0.0
             ov = (s - r) * (r * inv_sr) if touch else 0.0
             bs[q] = ov * ov  # the pair energy / (eps / 2)
-            bg[q] = eps * ov * inv_sr if touch else 0.0
+            g = eps * ov * inv_sr if touch else 0.0
+            bx[q] = g * dx  # the pair force F_ij
+            by[q] = g * dy
+            bz[q] = g * dz
         for q in range(m):
             a = bi[q]
-            if a != owner:  # a row ends: its sum goes in where the row-by-row loop puts it
-                forces[owner, 0] += fxi
-                forces[owner, 1] += fyi
-                forces[owner, 2] += fzi
-                owner = a
-                fxi = 0.0
-                fyi = 0.0
-                fzi = 0.0
             j = partners[p0 + q]
-            g = bg[q]
             energy += 0.5 * eps * bs[q]
-            fx = g * bx[q]
-            fy = g * by[q]
-            fz = g * bz[q]
-            fxi += fx
-            fyi += fy
-            fzi += fz
+            fx = bx[q]
+            fy = by[q]
+            fz = bz[q]
+            if marks:
+                forces[a, 0] += fx
+                forces[a, 1] += fy
+                forces[a, 2] += fz
+            else:
+                if a != owner:  # a row ends: its sum goes in where the row-by-row loop puts it
+                    forces[owner, 0] += fxi
+                    forces[owner, 1] += fyi
+                    forces[owner, 2] += fzi
+                    owner = a
+                    fxi = 0.0
+                    fyi = 0.0
+                    fzi = 0.0
+                fxi += fx
+                fyi += fy
+                fzi += fz
             if r0 <= j < r1:
                 forces[j, 0] -= fx
                 forces[j, 1] -= fy
@@ -223,7 +283,7 @@ def _energy_forces_rows(pos, radii, H, Hinv, ortho, offsets, partners, eps, forc
                 sf[spill, 1] = fy
                 sf[spill, 2] = fz
                 spill += 1
-    if r1 > r0:
+    if r1 > r0 and not marks:
         forces[owner, 0] += fxi
         forces[owner, 1] += fyi
         forces[owner, 2] += fzi
@@ -241,7 +301,7 @@ def energy_forces_blocks(pos, radii, H, Hinv, ortho, offsets, partners, eps, for
     spilled = np.zeros(nblocks, dtype=np.int64)
     for b in prange(nblocks):
         e, c, end = _energy_forces_rows(
-            pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, bounds[b], bounds[b + 1], sj, sf
+            pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, bounds[b], bounds[b + 1], sj, sf, True
         )
         energies[b] = e
         coincident[b] = c
@@ -305,7 +365,9 @@ def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, st
     Whether a listed pair touches is close to a coin toss, so the middle pass
     evaluates every listed pair and a non-contact contributes exactly +0.0.
     Forces and energy are bit-identical to the row-by-row loop with a branch
-    on contact (tested), so trajectories do not change with the batching.
+    on contact (tested), so trajectories do not change with the batching; its
+    order of summation is that of the owner scheme of N (:data:`MARKS_MIN`,
+    :func:`_energy_forces_rows`).
 
     From N = 2 * BLOCK_ROWS on, rows go in :func:`n_blocks` blocks over the
     threads numba is given (:func:`energy_forces_blocks`); the sums then
@@ -320,9 +382,14 @@ def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, st
     # one block: the serial loop, without a parallel launch (~10 us, a quarter of the loop at N = 1e3)
     none_j = np.empty(0, dtype=np.int64)
     none_f = np.empty((0, 3))
-    energy, coincident, _ = _energy_forces_rows(
-        pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, 0, n, none_j, none_f
-    )
+    if n >= MARKS_MIN:  # two call sites: each inlined copy has its scheme as a constant, its other branches folded
+        energy, coincident, _ = _energy_forces_rows(
+            pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, 0, n, none_j, none_f, True
+        )
+    else:
+        energy, coincident, _ = _energy_forces_rows(
+            pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, 0, n, none_j, none_f, False
+        )
     if coincident:
         _find_coincident(pos, radii, H, Hinv, ortho, offsets, partners, status)
     return energy
@@ -499,6 +566,7 @@ def _forces_flux_rows(
     """:func:`forces_flux` over rows r0 .. r1-1: force and flux of bubbles outside them go to (sj, sf[:, :4])."""
     box = (H[0, 0], H[1, 1], H[2, 2], Hinv[0, 0], Hinv[1, 1], Hinv[2, 2])
     bi = np.empty(CHUNK, dtype=np.int64)
+    mark = np.empty(CHUNK + 1, dtype=np.int64)
     bx = np.empty(CHUNK)
     by = np.empty(CHUNK)
     bz = np.empty(CHUNK)
@@ -518,16 +586,12 @@ def _forces_flux_rows(
     p_hi = offsets[r1]
     spill = p_lo
     i = r0
-    owner = r0
-    fxi = 0.0
-    fyi = 0.0
-    fzi = 0.0
-    qi = 0.0
     for p0 in range(p_lo, p_hi, CHUNK):
         m = min(CHUNK, p_hi - p0)
         i = _gather_chunk(
-            pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, inv_radii, ba, bj, bq, True
-        )
+            pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, inv_radii, ba, bj, bq, True,
+            True, mark,
+        )  # fmt: skip
         for q in range(m):
             dx = bx[q]
             dy = by[q]
@@ -554,26 +618,16 @@ def _forces_flux_rows(
             bg[q] = eps * ov * inv_sr * force_scale if touch else 0.0
         for q in range(m):
             a = bi[q]
-            if a != owner:
-                forces[owner, 0] += fxi
-                forces[owner, 1] += fyi
-                forces[owner, 2] += fzi
-                flux[owner] += qi
-                owner = a
-                fxi = 0.0
-                fyi = 0.0
-                fzi = 0.0
-                qi = 0.0
             j = partners[p0 + q]
             energy += 0.5 * eps * bs[q]
-            qi += bq[q]
             g = bg[q]
             fx = g * bx[q]
             fy = g * by[q]
             fz = g * bz[q]
-            fxi += fx
-            fyi += fy
-            fzi += fz
+            forces[a, 0] += fx
+            forces[a, 1] += fy
+            forces[a, 2] += fz
+            flux[a] += bq[q]
             if r0 <= j < r1:
                 flux[j] -= bq[q]
                 forces[j, 0] -= fx
@@ -586,11 +640,6 @@ def _forces_flux_rows(
                 sf[spill, 2] = fz
                 sf[spill, 3] = bq[q]
                 spill += 1
-    if r1 > r0:
-        forces[owner, 0] += fxi
-        forces[owner, 1] += fyi
-        forces[owner, 2] += fzi
-        flux[owner] += qi
     return energy, coincident, spill
 
 
@@ -635,8 +684,9 @@ def forces_flux(
     vanished within a multi-stage step (a = 0) takes no part.
 
     Chunked like :func:`energy_forces` (gather, branch-free arithmetic with
-    :func:`overlap_area`, scatter), and bit-identical to the row-by-row loop
-    with branches.
+    :func:`overlap_area`, scatter, the owners from :func:`_chunk_owners` and
+    each pair added to its owner, then to its partner, in list order), and
+    bit-identical to the row-by-row loop with branches in that order.
 
     Blocked over threads like :func:`energy_forces` from N = 2 * BLOCK_ROWS on.
     ``spill``: optional (sj, sf) room for the forces and fluxes spilled across
@@ -786,6 +836,7 @@ def hessian_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, o
     n_pairs = offsets[n]
     box = (H[0, 0], H[1, 1], H[2, 2], Hinv[0, 0], Hinv[1, 1], Hinv[2, 2])
     bi = np.empty(CHUNK, dtype=np.int64)
+    mark = np.empty(CHUNK + 1, dtype=np.int64)
     bx = np.empty(CHUNK)
     by = np.empty(CHUNK)
     bz = np.empty(CHUNK)
@@ -801,8 +852,9 @@ def hessian_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, o
     for p0 in range(0, n_pairs, CHUNK):
         m = min(CHUNK, n_pairs - p0)
         i = _gather_chunk(
-            pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, radii, bs, bs, bs, False
-        )
+            pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, radii, bs, bs, bs, False,
+            False, mark,
+        )  # fmt: skip
         for q in range(m):
             a = bi[q]
             j = partners[p0 + q]

@@ -1,4 +1,11 @@
-"""The batched pair loop against the plain row-by-row loop: bit-identical forces and energy."""
+"""The batched pair loops against plain row-by-row loops: bit-identical forces and energy.
+
+Two orders of summation are in use: the owner's force summed in registers
+and added when its row ends (the force loop below MARKS_MIN bubbles, the
+Hessian product), and each listed pair added to its owner, then to its
+partner, in list order (the force loop from MARKS_MIN on, the flux loop).
+Each has its reference loop here.
+"""
 
 import math
 
@@ -43,6 +50,32 @@ def row_by_row(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces):
     return energy
 
 
+@njit
+def row_by_row_entries(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces):
+    """The row loop with each pair added to its owner, then to its partner, in list order."""
+    forces[:, :] = 0.0
+    energy = 0.0
+    for i in range(pos.shape[0]):
+        for p in range(offsets[i], offsets[i + 1]):
+            j = partners[p]
+            dx, dy, dz = min_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2], H, Hinv, ortho)
+            s = radii[i] + radii[j]
+            r2 = dx * dx + dy * dy + dz * dz
+            if r2 < s * s:
+                r = math.sqrt(r2)
+                inv_sr = 1.0 / (s * r)
+                ov = (s - r) * (r * inv_sr)
+                energy += 0.5 * eps * ov * ov
+                g = eps * ov * inv_sr
+                forces[i, 0] += g * dx
+                forces[i, 1] += g * dy
+                forces[i, 2] += g * dz
+                forces[j, 0] -= g * dx
+                forces[j, 1] -= g * dy
+                forces[j, 2] -= g * dz
+    return energy
+
+
 def _states():
     yield "3D", random_foam(700, phi=0.8, seed=1)
     yield "2D", random_foam(500, phi=0.9, dim=2, seed=2)
@@ -78,8 +111,37 @@ def test_batched_energy_forces_is_bit_identical_to_the_row_loop(name, atoms):
     assert np.array_equal(f, f_ref)
 
 
+@pytest.mark.parametrize("marks", [False, True])
+@pytest.mark.parametrize("name,atoms", list(_states()), ids=[n for n, _ in _states()])
+def test_both_owner_schemes_of_the_force_loop_are_bit_identical_to_their_row_loop(name, atoms, marks):
+    """Owners stepped as rows end and summed in registers, or from the chunk's marks and added per entry."""
+    pos, radii, box, nl = _listed(atoms, skin=0.3)
+    ref = row_by_row_entries if marks else row_by_row
+    f_ref = np.zeros_like(pos)
+    e_ref = ref(pos, radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, f_ref)
+    f = np.full_like(pos, np.nan)  # every row is set
+    none = np.empty(0, dtype=np.int64), np.empty((0, 3))
+    e, coincident, _ = kernels._energy_forces_rows(
+        pos, radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, f, 0, len(pos), *none, marks
+    )
+    assert coincident == 0 and e == e_ref and np.array_equal(f, f_ref)
+
+
+def test_force_loop_from_marks_min_on_adds_per_entry():
+    """The serial force loop switches scheme at MARKS_MIN bubbles (below the blocks): the per-entry row loop's bits."""
+    n = kernels.MARKS_MIN
+    assert kernels.n_blocks(n) == 1
+    pos, radii, box, nl = _listed(random_foam(n, phi=0.75, seed=13), skin=0.3)
+    f_ref, f = np.zeros_like(pos), np.zeros_like(pos)
+    e_ref = row_by_row_entries(pos, radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, f_ref)
+    status = np.full(2, -1, dtype=np.int64)
+    e = kernels.energy_forces(pos, radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, f, status)
+    assert status[0] == -1 and e == e_ref and np.array_equal(f, f_ref)
+
+
 @njit
 def row_by_row_flux(pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, force_scale):
+    """The flux loop's order: each pair added to its owner, then to its partner, in list order."""
     forces[:, :] = 0.0
     flux[:] = 0.0
     energy = 0.0
@@ -87,10 +149,6 @@ def row_by_row_flux(pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partner
         ai = radii[i]
         if ai <= 0.0:
             continue
-        fxi = 0.0
-        fyi = 0.0
-        fzi = 0.0
-        qi = 0.0
         for p in range(offsets[i], offsets[i + 1]):
             j = partners[p]
             dx, dy, dz = min_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2], H, Hinv, ortho)
@@ -104,19 +162,15 @@ def row_by_row_flux(pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partner
                 ov = (s - r) * (r * inv_sr)
                 energy += 0.5 * eps * ov * ov
                 q = (inv_radii[i] - inv_radii[j]) * kernels.overlap_area(r2, inv_r * inv_r, ai, aj, dim)
-                qi += q
+                flux[i] += q
                 flux[j] -= q
                 g = eps * ov * inv_sr * force_scale
-                fxi += g * dx
-                fyi += g * dy
-                fzi += g * dz
+                forces[i, 0] += g * dx
+                forces[i, 1] += g * dy
+                forces[i, 2] += g * dz
                 forces[j, 0] -= g * dx
                 forces[j, 1] -= g * dy
                 forces[j, 2] -= g * dz
-        forces[i, 0] += fxi
-        forces[i, 1] += fyi
-        forces[i, 2] += fzi
-        flux[i] += qi
     return energy
 
 
