@@ -528,6 +528,12 @@ def main() -> None:
             keep.extend(euler_rows(relaxed_state(n), kernel))
         payload["rows"] = keep
         payload["euler_command"] = " ".join(sys.argv)
+        others = sorted({r["n"] for r in keep if r["code"] in EULER_ROWS} - set(args.sizes))
+        payload.pop("euler_rows", None)
+        if others:  # say which Euler rows this run re-timed
+            timed = ", ".join(f"{n:.0e}".replace("+0", "") for n in args.sizes)
+            kept = ", ".join(f"{n:.0e}".replace("+0", "") for n in others)
+            payload["euler_rows"] = f"The Euler rows at N = {kept} are the full run's; those at N = {timed}"
         payload["euler_commit"] = machine().get("commit")
         if args.million:
             payload["million"] = million()

@@ -552,8 +552,8 @@ def peers_section(lines):
         "kernel in the same rounds (> 1: slower than ours). The N = 1e5 state is relaxed to max |F| = 1e-3 "
         "only (a full relaxation costs more than the benchmark)."
         + (
-            f" The Euler rows (and N = 1e6): `python {d['euler_command'].strip()}` at commit "
-            f"{d.get('euler_commit', '?')}."
+            f" {d.get('euler_rows', 'The Euler rows')} (and N = 1e6): `python {d['euler_command'].strip()}` at "
+            f"commit {d.get('euler_commit', '?')}."
             if d.get("euler_command")
             else ""
         ),
@@ -646,7 +646,14 @@ def peers_section(lines):
         "What the kernel does: the list is walked in chunks of 64 entries across rows; each chunk is "
         "gathered (owners, separations, radii), then its arithmetic (minimum image, square root, division, "
         "contact selects) runs with no branch and no indirection, which LLVM vectorises (AVX-512 here), then "
-        "the forces are scattered with the owner's sum kept in registers. From N = 32768 on, the rows are split "
+        "the forces are scattered. A chunk's owners come from marks at the ends of its rows and a running sum "
+        "(one mispredicted branch per chunk rather than one per row, ~4 list entries), and from N = 1e4 on "
+        "(in the flux loop always) each entry adds its force to its owner, then to its partner, in list order; "
+        "below, the owner's sum is kept in registers and added when its row ends, which is cheaper at N = 1e3, "
+        "where the force loop's arithmetic is too short to hide the running sum (each call site inlines its "
+        "scheme as a constant). This took the force kernel at N = 1e4 / 1e5 / 1e6 from 42 / 52 / 61 to "
+        "38 / 44 / 52 ns per bubble and the flux kernel from 53 / 67 / 75 to 46 / 60 / 72, N = 1e3 unchanged "
+        "or faster (33.5 -> 31 for the forces). From N = 32768 on, the rows are split "
         "into blocks whose number depends on N alone (4 at N = 1e5), one thread per block, and a force on a "
         "bubble of another block is spilled and added after the blocks in block order: results are "
         "bit-identical for any thread count (tests/test_threads.py), at a cost of a few percent on one thread. "
@@ -654,8 +661,11 @@ def peers_section(lines):
         "in them too. What limits each goal, measured:",
         "",
         "* **1 (LAMMPS):** the scalar gather and scatter (each listed pair loads two positions and stores two "
-        "forces) and the buffer pairs (about a third of the listed pairs) evaluated for nothing.",
-        "* **2 (the ripening step):** most of the step is the flux kernel, which costs ~13 ns per bubble more "
+        "forces) and the buffer pairs (about a third of the listed pairs) evaluated for nothing. Measured and "
+        "not adopted: a full list (both directions, no scatter to the partner): 1.3-1.5x slower, as the "
+        "arithmetic and the gathers double; owners stored in the list (4 bytes per entry) instead of the "
+        "marks: the same speed; the box's kind as a constant in each inlined copy: within noise.",
+        "* **2 (the ripening step):** most of the step is the flux kernel, which costs ~8 ns per bubble more "
         "than the force kernel (the contact area, the radii and 1/a gathers, in the same gather loop as the "
         "separations, and the flux scatter). The pass over the bubbles costs ~9 ns with ripening. It computes "
         "the rate law and each chunk's cube roots (plain arithmetic within 1 ulp) first, in a 256-row loop "
@@ -690,7 +700,9 @@ def peers_section(lines):
         "build's binning and its transpose for the removals (once per build), and in a step where bubbles "
         "vanish the search of their contacts (O(contacts) each). The Euler step's speed-up moves with these "
         "parts' weight: 1.79x, then 1.68x as its parallel pass got cheaper, and 1.74x with the removal step's "
-        "products in place of its roots (this host's runs scatter by about +-0.05x).",
+        "products in place of its roots, 1.83x with the chunks' owners from marks (this host's runs scatter by "
+        "about +-0.05x; a first run at 4b54ffb, whose one-thread times were 5-15% above the second's, gave "
+        "the kernel 1.47x and FIRE 1.59x, the second 1.96x and 1.88x: the page shows the second).",
         step_parts_text(),
         "",
         "",
