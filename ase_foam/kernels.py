@@ -24,13 +24,17 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from llvmlite import ir
-from llvmlite.binding import llvm_version_info
-from numba import njit, prange, types
-from numba.core import cgutils
-from numba.extending import intrinsic
+from numba import njit, prange
 
-from .neighbors import BLOCK_ROWS, MAX_BLOCKS, _block_bounds, min_image, moved_positions, n_blocks  # noqa: F401
+from .neighbors import (  # noqa: F401
+    BLOCK_ROWS,
+    MAX_BLOCKS,
+    _block_bounds,
+    min_image,
+    moved_positions,
+    n_blocks,
+    prefetch_row,
+)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -44,30 +48,6 @@ def _contact(r2, s, eps):
     inv_sr = 1.0 / (s * r)
     ov = (s - r) * (r * inv_sr)
     return 0.5 * eps * ov * ov, eps * ov * inv_sr
-
-
-# the intrinsic's name takes its pointer type: opaque from LLVM 15 on, i8* before
-_PREFETCH_INTRINSIC = "llvm.prefetch.p0" if llvm_version_info[0] >= 15 else "llvm.prefetch.p0i8"
-
-
-@intrinsic
-def prefetch_row(typingctx, arr, row):
-    """Hint the cache to fetch ``arr[row]`` (the row's first element; a hint: never faults, changes nothing)."""
-
-    def codegen(context, builder, sig, args):
-        aryty = sig.args[0]
-        ary = context.make_array(aryty)(context, builder, args[0])
-        zero = context.get_constant(types.intp, 0)
-        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]] + [zero] * (aryty.ndim - 1),
-                                       wraparound=False)  # fmt: skip
-        i8p = ir.PointerType(ir.IntType(8))
-        i32 = ir.IntType(32)
-        fnty = ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32])
-        fn = cgutils.get_or_insert_function(builder.module, fnty, _PREFETCH_INTRINSIC)
-        builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])  # read, keep, data
-        return context.get_dummy_value()
-
-    return types.void(arr, types.intp), codegen
 
 
 # From about this many bubbles on the gathers of the partners' rows wait on memory (the

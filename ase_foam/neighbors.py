@@ -26,7 +26,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from llvmlite import ir
+from llvmlite.binding import llvm_version_info
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from .geometry import Box
 
@@ -52,6 +56,30 @@ def min_image(dx, dy, dz, H, Hinv, ortho):
     )
 
 
+# the intrinsic's name takes its pointer type: opaque from LLVM 15 on, i8* before
+_PREFETCH_INTRINSIC = "llvm.prefetch.p0" if llvm_version_info[0] >= 15 else "llvm.prefetch.p0i8"
+
+
+@intrinsic
+def prefetch_row(typingctx, arr, row):
+    """Hint the cache to fetch ``arr[row]`` (the row's first element; a hint: never faults, changes nothing)."""
+
+    def codegen(context, builder, sig, args):
+        aryty = sig.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        zero = context.get_constant(types.intp, 0)
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]] + [zero] * (aryty.ndim - 1),
+                                       wraparound=False)  # fmt: skip
+        i8p = ir.PointerType(ir.IntType(8))
+        i32 = ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, _PREFETCH_INTRINSIC)
+        builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])  # read, keep, data
+        return context.get_dummy_value()
+
+    return types.void(arr, types.intp), codegen
+
+
 # Threads take fixed blocks of rows (the force loops of :mod:`ase_foam.kernels`, the list build): the block count depends on N only, never on the
 # thread count, so results are bit-identical for any number of threads. A block
 # writes its own rows' forces directly; a force on a bubble of another block is
@@ -62,6 +90,9 @@ def min_image(dx, dy, dz, H, Hinv, ortho):
 BLOCK_ROWS = 16384
 RUN_CHUNK = 32  # candidates tested at a time in the list build's branch-free loop
 MAX_BLOCKS = 64
+# A permutation of N >= SORT_MIN_BUBBLES rows (scattered input, see the calculator) gathers and
+# scatters rows at random: asking for the row PERMUTE_AHEAD ahead takes 10-20% off each at N = 1e5-1e6.
+PERMUTE_AHEAD = 16
 
 
 @njit(cache=True, nogil=True)
@@ -558,7 +589,10 @@ def _moved_rows(new, snap, work, order, dim, r_new, r_old, z_new, z_old, k0, k1,
     z_hi = -np.inf
     if work.shape[0] > 0:  # the kernels' own copy: sorted rows, z = 0 in 2D (read from new: snap is being written)
         permuted = order.shape[0] > 0
+        last = order.shape[0] - 1
         for k in range(k0, k1):
+            if permuted:
+                prefetch_row(new, order[min(k + PERMUTE_AHEAD, last)])
             u = order[k] if permuted else k
             z = new[u, 2]
             z_lo = min(z_lo, z)
@@ -684,7 +718,9 @@ def refresh(pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, 
 @njit(cache=True, nogil=True)
 def take_rows(src, order, out):
     """out[k] = src[order[k]] for an (N, c) ``src`` (a foam into an internal order)."""
+    last = order.shape[0] - 1
     for k in range(order.shape[0]):
+        prefetch_row(src, order[min(k + PERMUTE_AHEAD, last)])
         i = order[k]
         for c in range(src.shape[1]):
             out[k, c] = src[i, c]
@@ -693,7 +729,9 @@ def take_rows(src, order, out):
 @njit(cache=True, nogil=True)
 def put_rows(src, order, out):
     """out[order[k]] = src[k] for an (N, c) ``src`` (per-bubble results back into the user's order)."""
+    last = order.shape[0] - 1
     for k in range(order.shape[0]):
+        prefetch_row(out, order[min(k + PERMUTE_AHEAD, last)])
         i = order[k]
         for c in range(src.shape[1]):
             out[i, c] = src[k, c]
