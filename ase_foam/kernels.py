@@ -114,7 +114,7 @@ def _chunk_owners(offsets, p0, m, i, bi, mark):
 @njit(cache=True, nogil=True, inline="always")
 def _gather_chunk(
     pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, inv_radii, ba, bj, bq, flux, marks,
-    mark,
+    prefetch, mark,
 ):  # fmt: skip
     """Owners, separations r_i - r_j and a_i + a_j of list entries p0 .. p0+m-1.
 
@@ -126,11 +126,14 @@ def _gather_chunk(
     the owner of the last entry (rows are in order: the owner only ever
     advances, and the next chunk starts its search there). The owners come
     from :func:`_chunk_owners` with ``marks`` (room ``mark``), else from a
-    loop that steps them as rows end. From
-    :data:`PREFETCH_MIN` bubbles on it asks the cache for the rows of the
-    entry :data:`PREFETCH` ahead (a hint: the results are the same).
+    loop that steps them as rows end. With ``prefetch`` (from
+    :data:`PREFETCH_MIN` bubbles on) it asks the cache for the rows of the
+    entry :data:`PREFETCH` ahead (a hint: the results are the same). The
+    flags are constants at each call site, so that each inlined copy keeps
+    only its own code: a prefetch call present in the loop, even never
+    taken, cost the force loop ~25% at N = 1e4 (measured).
     """
-    if pos.shape[0] >= PREFETCH_MIN:  # a call of its own: the gather loop stays as it is at small N
+    if prefetch:
         _prefetch_chunk(pos, radii, inv_radii, partners, p0, m, flux)
     last = _chunk_owners(offsets, p0, m, i, bi, mark) if marks else i
     end = offsets[i + 1]
@@ -170,7 +173,7 @@ def _box_image(dx, dy, dz, box):
 
 
 @njit(cache=True, nogil=True, inline="always", error_model="numpy")
-def _energy_forces_rows(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, r0, r1, sj, sf, marks):
+def _energy_forces_rows(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, r0, r1, sj, sf, marks, prefetch):
     """:func:`energy_forces` over rows r0 .. r1-1: forces on bubbles outside them go to (sj, sf).
 
     With ``marks`` the owners come from :func:`_chunk_owners` and each entry
@@ -210,7 +213,7 @@ def _energy_forces_rows(pos, radii, H, Hinv, ortho, offsets, partners, eps, forc
         m = min(CHUNK, p_hi - p0)
         i = _gather_chunk(
             pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, radii, bs, bs, bs, False,
-            marks, mark,
+            marks, prefetch, mark,
         )  # fmt: skip
         for q in range(m):
             dx = bx[q]
@@ -279,10 +282,17 @@ def energy_forces_blocks(pos, radii, H, Hinv, ortho, offsets, partners, eps, for
     energies = np.zeros(nblocks)
     coincident = np.zeros(nblocks, dtype=np.int64)
     spilled = np.zeros(nblocks, dtype=np.int64)
+    ahead = n >= PREFETCH_MIN
     for b in prange(nblocks):
-        e, c, end = _energy_forces_rows(
-            pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, bounds[b], bounds[b + 1], sj, sf, True
-        )
+        if ahead:  # two call sites: each inlined copy has the flag as a constant
+            e, c, end = _energy_forces_rows(
+                pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, bounds[b], bounds[b + 1], sj, sf, True, True
+            )
+        else:
+            e, c, end = _energy_forces_rows(
+                pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, bounds[b], bounds[b + 1], sj, sf, True,
+                False,
+            )  # fmt: skip
         energies[b] = e
         coincident[b] = c
         spilled[b] = end
@@ -364,11 +374,11 @@ def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, st
     none_f = np.empty((0, 3))
     if n >= MARKS_MIN:  # two call sites: each inlined copy has its scheme as a constant, its other branches folded
         energy, coincident, _ = _energy_forces_rows(
-            pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, 0, n, none_j, none_f, True
+            pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, 0, n, none_j, none_f, True, False
         )
     else:
         energy, coincident, _ = _energy_forces_rows(
-            pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, 0, n, none_j, none_f, False
+            pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, 0, n, none_j, none_f, False, False
         )
     if coincident:
         _find_coincident(pos, radii, H, Hinv, ortho, offsets, partners, status)
@@ -541,8 +551,9 @@ def inverse_radii(radii, out):
 
 @njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _forces_flux_rows(
-    pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, force_scale, r0, r1, sj, sf
-):
+    pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, force_scale, r0, r1, sj, sf,
+    prefetch,
+):  # fmt: skip
     """:func:`forces_flux` over rows r0 .. r1-1: force and flux of bubbles outside them go to (sj, sf[:, :4])."""
     box = (H[0, 0], H[1, 1], H[2, 2], Hinv[0, 0], Hinv[1, 1], Hinv[2, 2])
     bi = np.empty(CHUNK, dtype=np.int64)
@@ -570,7 +581,7 @@ def _forces_flux_rows(
         m = min(CHUNK, p_hi - p0)
         i = _gather_chunk(
             pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, inv_radii, ba, bj, bq, True,
-            True, mark,
+            True, prefetch, mark,
         )  # fmt: skip
         for q in range(m):
             dx = bx[q]
@@ -635,11 +646,18 @@ def forces_flux_blocks(
     energies = np.zeros(nblocks)
     coincident = np.zeros(nblocks, dtype=np.int64)
     spilled = np.zeros(nblocks, dtype=np.int64)
+    ahead = n >= PREFETCH_MIN
     for b in prange(nblocks):
-        e, c, end = _forces_flux_rows(
-            pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, force_scale,
-            bounds[b], bounds[b + 1], sj, sf,
-        )  # fmt: skip
+        if ahead:  # two call sites: each inlined copy has the flag as a constant
+            e, c, end = _forces_flux_rows(
+                pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, force_scale,
+                bounds[b], bounds[b + 1], sj, sf, True,
+            )  # fmt: skip
+        else:
+            e, c, end = _forces_flux_rows(
+                pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, force_scale,
+                bounds[b], bounds[b + 1], sj, sf, False,
+            )  # fmt: skip
         energies[b] = e
         coincident[b] = c
         spilled[b] = end
@@ -684,7 +702,7 @@ def forces_flux(
     none_f = np.empty((0, 4))
     energy, coincident, _ = _forces_flux_rows(
         pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, force_scale, 0, n,
-        none_j, none_f,
+        none_j, none_f, False,
     )  # fmt: skip
     if coincident:
         _find_coincident(pos, radii, H, Hinv, ortho, offsets, partners, status)
@@ -833,7 +851,7 @@ def hessian_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, o
         m = min(CHUNK, n_pairs - p0)
         i = _gather_chunk(
             pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, radii, bs, bs, bs, False,
-            False, mark,
+            False, n >= PREFETCH_MIN, mark,
         )  # fmt: skip
         for q in range(m):
             a = bi[q]

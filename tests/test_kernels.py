@@ -122,7 +122,7 @@ def test_both_owner_schemes_of_the_force_loop_are_bit_identical_to_their_row_loo
     f = np.full_like(pos, np.nan)  # every row is set
     none = np.empty(0, dtype=np.int64), np.empty((0, 3))
     e, coincident, _ = kernels._energy_forces_rows(
-        pos, radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, f, 0, len(pos), *none, marks
+        pos, radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, f, 0, len(pos), *none, marks, False
     )
     assert coincident == 0 and e == e_ref and np.array_equal(f, f_ref)
 
