@@ -609,9 +609,17 @@ def peers_section(lines):
         "",
         "| goal | measured | |",
         "|---|---|---|",
-        f"| 1. energy + forces at least 2x faster than LAMMPS harmonic/cut, N = 1e3-1e5 | LAMMPS takes "
-        f"{span(lammps)} our time | "
-        f"{yes(all(v is not None and v >= 2 for v in lammps.values()))} |",
+        "| 1. energy + forces at least 2x faster than LAMMPS harmonic/cut, N = 1e3-1e5 | LAMMPS takes "
+        + ", ".join(f"{v:.2f}x at N = {n:.0e}".replace("+0", "") for n, v in lammps.items() if v is not None)
+        + " our time"
+        + (
+            " (reached at N = "
+            + ", ".join(f"{n:.0e}".replace("+0", "") for n, v in lammps.items() if v is not None and v >= 2)
+            + ")"
+            if any(v is not None and v >= 2 for v in lammps.values())
+            else ""
+        )
+        + f" | {yes(all(v is not None and v >= 2 for v in lammps.values()))} |",
         "| 2. ripening Euler step at most 60 ns per bubble-step at N = 1e4 | "
         + (
             f"{euler['ns_per_bubble']:.0f} ns on a fresh relaxed foam, whose small bubbles vanish often "
@@ -650,10 +658,12 @@ def peers_section(lines):
         "(one mispredicted branch per chunk rather than one per row, ~4 list entries), and from N = 1e4 on "
         "(in the flux loop always) each entry adds its force to its owner, then to its partner, in list order; "
         "below, the owner's sum is kept in registers and added when its row ends, which is cheaper at N = 1e3, "
-        "where the force loop's arithmetic is too short to hide the running sum (each call site inlines its "
-        "scheme as a constant). This took the force kernel at N = 1e4 / 1e5 / 1e6 from 42 / 52 / 61 to "
-        "38 / 44 / 52 ns per bubble and the flux kernel from 53 / 67 / 75 to 46 / 60 / 72, N = 1e3 unchanged "
-        "or faster (33.5 -> 31 for the forces). From N = 32768 on, the rows are split "
+        "where the force loop's arithmetic is too short to hide the running sum. The scheme and the prefetch "
+        "(below) are constants at each call site, so each inlined copy keeps only its own code: the prefetch's "
+        "call present in the loop, even never taken, had cost the serial force loop 11% at N = 1e4. This took "
+        "the force kernel at N = 1e4 / 1e5 / 1e6 from 42 / 52 / 61 to 33 / 44 / 52 ns per bubble and the flux "
+        "kernel from 53 / 67 / 75 to 46 / 60 / 72, N = 1e3 unchanged or faster (33.5 -> 31 for the forces). "
+        "From N = 32768 on, the rows are split "
         "into blocks whose number depends on N alone (4 at N = 1e5), one thread per block, and a force on a "
         "bubble of another block is spilled and added after the blocks in block order: results are "
         "bit-identical for any thread count (tests/test_threads.py), at a cost of a few percent on one thread. "
