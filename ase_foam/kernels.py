@@ -131,7 +131,7 @@ def _gather_chunk(
     entry :data:`PREFETCH` ahead (a hint: the results are the same). The
     flags are constants at each call site, so that each inlined copy keeps
     only its own code: a prefetch call present in the loop, even never
-    taken, cost the force loop ~25% at N = 1e4 (measured).
+    taken, cost the serial force loop ~12% at N = 1e4 (measured).
     """
     if prefetch:
         _prefetch_chunk(pos, radii, inv_radii, partners, p0, m, flux)
@@ -179,7 +179,7 @@ def _energy_forces_rows(pos, radii, H, Hinv, ortho, offsets, partners, eps, forc
     With ``marks`` the owners come from :func:`_chunk_owners` and each entry
     adds its force to its owner, then to its partner, in list order (no branch
     per row); without, the owner's force is summed in registers and added when
-    its row ends, as the row-by-row loop does. The first costs 10-15% less
+    its row ends, as the row-by-row loop does. The first costs 15-20% less
     from N = 1e4 on, the second 15-20% less at N = 1e3, where the force loop's
     arithmetic is too short to hide the marks' running sum (measured;
     :data:`MARKS_MIN`). Call it with ``marks`` a constant: each inlined copy
@@ -554,7 +554,11 @@ def _forces_flux_rows(
     pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, force_scale, r0, r1, sj, sf,
     prefetch,
 ):  # fmt: skip
-    """:func:`forces_flux` over rows r0 .. r1-1: force and flux of bubbles outside them go to (sj, sf[:, :4])."""
+    """:func:`forces_flux` over rows r0 .. r1-1: force and flux of bubbles outside them go to (sj, sf[:, :4]).
+
+    The owners always come from :func:`_chunk_owners`, each entry added to its owner in list order (at
+    N = 1e3 the register sums of the force loop gain nothing here). ``prefetch``: a constant at each call site.
+    """
     box = (H[0, 0], H[1, 1], H[2, 2], Hinv[0, 0], Hinv[1, 1], Hinv[2, 2])
     bi = np.empty(CHUNK, dtype=np.int64)
     mark = np.empty(CHUNK + 1, dtype=np.int64)
