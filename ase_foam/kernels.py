@@ -833,6 +833,15 @@ def hessian_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, o
     a 3x3 block: this product is the inner loop of the CG line search.
     Chunked like :func:`energy_forces` and bit-identical to the row loop.
     """
+    if pos.shape[0] >= PREFETCH_MIN:  # two call sites: each inlined copy has the flag as a constant
+        _matvec_rows(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, out, True)
+    else:
+        _matvec_rows(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, out, False)
+
+
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _matvec_rows(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, out, prefetch):
+    """:func:`hessian_matvec`'s loop; ``prefetch`` a constant at each call site (see :func:`_gather_chunk`)."""
     n = pos.shape[0]
     out[:, :] = 0.0
     n_pairs = offsets[n]
@@ -855,7 +864,7 @@ def hessian_matvec(pos, radii, H, Hinv, ortho, dim, offsets, partners, eps, v, o
         m = min(CHUNK, n_pairs - p0)
         i = _gather_chunk(
             pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, radii, bs, bs, bs, False,
-            False, n >= PREFETCH_MIN, mark,
+            False, prefetch, mark,
         )  # fmt: skip
         for q in range(m):
             a = bi[q]
