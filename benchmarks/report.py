@@ -710,10 +710,9 @@ def peers_section(lines):
         "build's binning and its transpose for the removals (once per build), and in a step where bubbles "
         "vanish the search of their contacts (O(contacts) each). The Euler step's speed-up moves with these "
         "parts' weight: 1.79x, then 1.68x as its parallel pass got cheaper, and 1.74x with the removal step's "
-        "products in place of its roots, 1.83x with the chunks' owners from marks (this host's runs scatter by "
-        "about +-0.05x; a first run at 4b54ffb, whose one-thread times were 5-15% above the second's, gave "
-        "the kernel 1.47x and FIRE 1.59x, the second 1.96x and 1.88x: the page shows the second; three later "
-        "runs, on a busier host, gave 1.3-1.8x for 4b54ffb and a70a6c0 alike, in alternation).",
+        "products in place of its roots, 1.83-1.86x with the chunks' owners from marks (at 4b54ffb and at "
+        "the final a19bf0d, shown above). This host's runs scatter: in between, on a busier host, four runs "
+        "gave 1.3-1.8x for 4b54ffb and a70a6c0 alike, in alternation.",
         step_parts_text(),
         "",
         "",
