@@ -19,8 +19,13 @@ from ase_foam.neighbors import VerletList, min_image
 
 
 @njit
-def row_by_row(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces):
-    """The loop the batched kernel replaces: one row at a time, a branch on contact."""
+def row_by_row(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, per_entry=False):
+    """The loop the batched kernel replaces: one row at a time, a branch on contact.
+
+    The owner's force is summed over its row and added when the row ends or,
+    with ``per_entry``, each pair is added to its owner, then to its partner,
+    in list order: the two orders of summation of the kernels.
+    """
     forces[:, :] = 0.0
     energy = 0.0
     for i in range(pos.shape[0]):
@@ -38,41 +43,20 @@ def row_by_row(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces):
                 ov = (s - r) * (r * inv_sr)
                 energy += 0.5 * eps * ov * ov
                 g = eps * ov * inv_sr
-                fxi += g * dx
-                fyi += g * dy
-                fzi += g * dz
+                if per_entry:
+                    forces[i, 0] += g * dx
+                    forces[i, 1] += g * dy
+                    forces[i, 2] += g * dz
+                else:
+                    fxi += g * dx
+                    fyi += g * dy
+                    fzi += g * dz
                 forces[j, 0] -= g * dx
                 forces[j, 1] -= g * dy
                 forces[j, 2] -= g * dz
-        forces[i, 0] += fxi
+        forces[i, 0] += fxi  # +0.0 with per_entry
         forces[i, 1] += fyi
         forces[i, 2] += fzi
-    return energy
-
-
-@njit
-def row_by_row_entries(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces):
-    """The row loop with each pair added to its owner, then to its partner, in list order."""
-    forces[:, :] = 0.0
-    energy = 0.0
-    for i in range(pos.shape[0]):
-        for p in range(offsets[i], offsets[i + 1]):
-            j = partners[p]
-            dx, dy, dz = min_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2], H, Hinv, ortho)
-            s = radii[i] + radii[j]
-            r2 = dx * dx + dy * dy + dz * dz
-            if r2 < s * s:
-                r = math.sqrt(r2)
-                inv_sr = 1.0 / (s * r)
-                ov = (s - r) * (r * inv_sr)
-                energy += 0.5 * eps * ov * ov
-                g = eps * ov * inv_sr
-                forces[i, 0] += g * dx
-                forces[i, 1] += g * dy
-                forces[i, 2] += g * dz
-                forces[j, 0] -= g * dx
-                forces[j, 1] -= g * dy
-                forces[j, 2] -= g * dz
     return energy
 
 
@@ -116,9 +100,8 @@ def test_batched_energy_forces_is_bit_identical_to_the_row_loop(name, atoms):
 def test_both_owner_schemes_of_the_force_loop_are_bit_identical_to_their_row_loop(name, atoms, marks):
     """Owners stepped as rows end and summed in registers, or from the chunk's marks and added per entry."""
     pos, radii, box, nl = _listed(atoms, skin=0.3)
-    ref = row_by_row_entries if marks else row_by_row
     f_ref = np.zeros_like(pos)
-    e_ref = ref(pos, radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, f_ref)
+    e_ref = row_by_row(pos, radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, f_ref, marks)
     f = np.full_like(pos, np.nan)  # every row is set
     none = np.empty(0, dtype=np.int64), np.empty((0, 3))
     e, coincident, _ = kernels._energy_forces_rows(
@@ -133,7 +116,7 @@ def test_force_loop_from_marks_min_on_adds_per_entry():
     assert kernels.n_blocks(n) == 1
     pos, radii, box, nl = _listed(random_foam(n, phi=0.75, seed=13), skin=0.3)
     f_ref, f = np.zeros_like(pos), np.zeros_like(pos)
-    e_ref = row_by_row_entries(pos, radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, f_ref)
+    e_ref = row_by_row(pos, radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, f_ref, True)
     status = np.full(2, -1, dtype=np.int64)
     e = kernels.energy_forces(pos, radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, f, status)
     assert status[0] == -1 and e == e_ref and np.array_equal(f, f_ref)
