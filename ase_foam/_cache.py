@@ -34,11 +34,14 @@ def sources_stamp(root: Path = PACKAGE) -> str:
 def user_cache_dirs(root: Path, cache_dir: str | Path) -> list[Path]:
     """Where numba keeps the caches of ``root``'s sources under ``cache_dir`` (``NUMBA_CACHE_DIR``).
 
-    numba's own rule (``_CacheLocator.get_suitable_cache_subpath``): one folder
-    per source folder, named after it and the SHA-1 of its absolute path.
+    One folder per source folder, named by numba's own rule
+    (``_CacheLocator.get_suitable_cache_subpath``: the folder's name and the
+    SHA-1 of its absolute path, symbolic links kept as they are).
     """
-    folders = sorted({p.parent.resolve() for p in root.rglob("*.py")} | {root.resolve()})
-    return [Path(cache_dir) / f"{f.name}_{hashlib.sha1(str(f).encode()).hexdigest()}" for f in folders]
+    from numba.core.caching import _CacheLocator
+
+    sources = {str(p.parent / "_.py") for p in root.rglob("*.py")} | {str(root / "_.py")}
+    return sorted(Path(cache_dir) / _CacheLocator.get_suitable_cache_subpath(f) for f in sources)
 
 
 def _drop_if_stale(stamp: str, stamp_file: Path, tree: Path) -> int:
