@@ -15,6 +15,11 @@ RESULTS = Path(__file__).parent / "results"
 DOCS_IMG = Path(__file__).parent.parent / "docs" / "img"
 
 
+def short_n(n: int) -> str:
+    """A size as the page writes it: 10000 -> '1e4'."""
+    return f"{n:.0e}".replace("e+0", "e").replace("e+", "e")
+
+
 def time_call(fn, min_time: float = 0.5, min_reps: int = 3) -> float:
     """Median seconds per call of ``fn()`` (after one warm-up call)."""
     fn()

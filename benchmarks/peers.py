@@ -52,7 +52,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import DOCS_IMG, cost_chart, machine, single_thread, write_json  # noqa: E402
+from common import DOCS_IMG, cost_chart, machine, short_n, single_thread, write_json  # noqa: E402
 
 single_thread(numba_pool=2)  # one thread per code; two only for the thread-scaling rows (goal 5)
 
@@ -531,8 +531,8 @@ def main() -> None:
         others = sorted({r["n"] for r in keep if r["code"] in EULER_ROWS} - set(args.sizes))
         payload.pop("euler_rows", None)
         if others:  # say which Euler rows this run re-timed
-            timed = ", ".join(f"{n:.0e}".replace("+0", "") for n in args.sizes)
-            kept = ", ".join(f"{n:.0e}".replace("+0", "") for n in others)
+            timed = ", ".join(short_n(n) for n in args.sizes)
+            kept = ", ".join(short_n(n) for n in others)
             payload["euler_rows"] = f"The Euler rows at N = {kept} are the full run's; those at N = {timed}"
         payload["euler_commit"] = machine().get("commit")
         if args.million:

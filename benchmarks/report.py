@@ -8,6 +8,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from common import short_n
+
 HERE = Path(__file__).parent
 RES = HERE / "results"
 OUT = HERE.parent / "docs" / "benchmarks.md"
@@ -610,12 +612,10 @@ def peers_section(lines):
         "| goal | measured | |",
         "|---|---|---|",
         "| 1. energy + forces at least 2x faster than LAMMPS harmonic/cut, N = 1e3-1e5 | LAMMPS takes "
-        + ", ".join(f"{v:.2f}x at N = {n:.0e}".replace("+0", "") for n, v in lammps.items() if v is not None)
+        + ", ".join(f"{v:.2f}x at N = {short_n(n)}" for n, v in lammps.items() if v is not None)
         + " our time"
         + (
-            " (reached at N = "
-            + ", ".join(f"{n:.0e}".replace("+0", "") for n, v in lammps.items() if v is not None and v >= 2)
-            + ")"
+            " (reached at N = " + ", ".join(short_n(n) for n, v in lammps.items() if v is not None and v >= 2) + ")"
             if any(v is not None and v >= 2 for v in lammps.values())
             else ""
         )
