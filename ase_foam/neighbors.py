@@ -80,6 +80,36 @@ def prefetch_row(typingctx, arr, row):
     return types.void(arr, types.intp), codegen
 
 
+@intrinsic
+def _bits_of(typingctx, x):
+    """The IEEE bits of a float64 as an int64."""
+
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def _float_of(typingctx, bits):
+    """The float64 whose IEEE bits are ``bits`` (the inverse of :func:`_bits_of`)."""
+
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return types.float64(types.int64), codegen
+
+
+_SIGN_OFF = np.int64(0x7FFFFFFFFFFFFFFF)
+_INF_MAGNITUDE = np.int64(0x7FF0000000000000)  # the bits of +inf: NaNs' magnitudes are above
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _magnitude(x):
+    """|x|'s bits as an int64: ordered as |x| for finite values and inf, above inf's for NaN (a max that vectorises)."""
+    return _bits_of(x) & _SIGN_OFF
+
+
 # Threads take fixed blocks of rows (the force loops of :mod:`ase_foam.kernels`, the list build): the block count depends on N only, never on the
 # thread count, so results are bit-identical for any number of threads. A block
 # writes its own rows' forces directly; a force on a bubble of another block is
@@ -564,27 +594,24 @@ def _moved_rows(new, snap, work, order, dim, r_new, r_old, z_new, z_old, k0, k1,
     Plain loops rather than one: each vectorises or streams on its own, and
     together they cost less than one fused loop (measured: ~3 against 5.4 ns
     per bubble at N = 1e4; chunks of rows kept in L1 across the loops cost
-    more still, 7.5 ns). res[4] gets the largest squared step.
+    more still, 7.5 ns). The positions go as one flat run of 3N values, whose
+    checks are maxima of integer magnitudes (:func:`_magnitude`): LLVM
+    vectorises that loop, and not one over rows of three (0.6 against 2.6 ns
+    per bubble at N = 1e3-1e4). res[4] gets 3 max_c (step_c)^2, a bound on
+    the largest squared step.
     """
     others = 0
     for k in range(k0, k1):  # a change of radii or numbers sends the call down ASE's full path
         others |= (r_new[k] != r_old[k]) | (z_new[k] != z_old[k])
-    changed = 0
-    finite = 1
-    step2 = 0.0
-    for i in range(k0, k1):
-        x = new[i, 0]
-        y = new[i, 1]
-        z = new[i, 2]
-        dx = x - snap[i, 0]
-        dy = y - snap[i, 1]
-        dz = z - snap[i, 2]
-        changed |= (x != snap[i, 0]) | (y != snap[i, 1]) | (z != snap[i, 2])  # NaN is never equal: moved
-        finite &= (x - x == 0.0) & (y - y == 0.0) & (z - z == 0.0)
-        step2 = max(step2, dx * dx + dy * dy + dz * dz)
-        snap[i, 0] = x
-        snap[i, 1] = y
-        snap[i, 2] = z
+    flat_new = new.reshape(-1)
+    flat_snap = snap.reshape(-1)
+    step = 0  # the largest |x - x_snap|, and the largest |x|, as magnitudes
+    size = 0
+    for k in range(3 * k0, 3 * k1):
+        x = flat_new[k]
+        step = max(step, _magnitude(x - flat_snap[k]))
+        size = max(size, _magnitude(x))
+        flat_snap[k] = x
     z_lo = np.inf
     z_hi = -np.inf
     if work.shape[0] > 0:  # the kernels' own copy: sorted rows, z = 0 in 2D (read from new: snap is being written)
@@ -600,11 +627,12 @@ def _moved_rows(new, snap, work, order, dim, r_new, r_old, z_new, z_old, k0, k1,
             work[k, 0] = new[u, 0]
             work[k, 1] = new[u, 1]
             work[k, 2] = 0.0 if dim == 2 else z
-    res[0] = changed
-    res[1] = 1 - finite
+    res[0] = step != 0  # x - x_snap is +-0 only where x == x_snap; NaN or inf on either side is not
+    res[1] = size >= _INF_MAGNITUDE  # an inf or a NaN
     res[2] = z_lo
     res[3] = z_hi
-    res[4] = step2
+    step_c = _float_of(step)
+    res[4] = 3.0 * step_c * step_c
     res[5] = 0.0
     res[6] = others
 
@@ -658,8 +686,8 @@ def moved_positions(
     The Verlet-list excursion of :func:`max_pair_excursion` (``ref_pos``,
     ``ref_rad``, ``radii`` in row order) is computed only when it may exceed
     ``r_buffer``: every bubble's term grows by at most its step, so
-    ``excursion`` (the value, or a bound, at ``snap``) plus twice the largest
-    step bounds it. Where the bound stays below ``r_buffer`` it is returned
+    ``excursion`` (the value, or a bound, at ``snap``) plus twice a bound on
+    the largest step (sqrt(3) times its largest component) bounds it. Where the bound stays below ``r_buffer`` it is returned
     (res[5] = 0) and the list is valid; otherwise the exact value (res[5] =
     1). Rebuild decisions are therefore those of the exact test. From N = 2 *
     BLOCK_ROWS on the rows go in blocks over the threads numba is given; every

@@ -1,6 +1,7 @@
 """The polydisperse cell list and Verlet buffer."""
 
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -133,7 +134,8 @@ def test_the_list_is_the_same_for_any_block_count_and_buffer():
 
 
 def test_moved_positions_bounds_the_excursion_and_computes_it_when_the_bound_reaches_the_buffer():
-    """The excursion bound (last value + twice the largest step) is never below the exact value, and tight."""
+    """The excursion bound (last value + twice sqrt(3) times the largest step component) is never below the exact
+    value; where it reaches the buffer the exact value is computed, and only that decides a rebuild."""
     from ase_foam.neighbors import moved_positions
 
     rng = np.random.default_rng(3)
@@ -146,7 +148,7 @@ def test_moved_positions_bounds_the_excursion_and_computes_it_when_the_bound_rea
     before = max_pair_excursion(snap, a, ref, a)
     assert before == pytest.approx(2 * e)
     new = snap.copy()
-    new[:2, 0] += step  # both move further out by the largest step: the bound is reached exactly
+    new[:2, 0] += step  # both move further out by the largest step, along x
     new[2:] += rng.uniform(-step, step, (n - 2, 3)) / 2
     exact = max_pair_excursion(new, a, ref, a)
     assert exact == pytest.approx(2 * (e + step))
@@ -154,15 +156,59 @@ def test_moved_positions_bounds_the_excursion_and_computes_it_when_the_bound_rea
     order = np.empty(0, dtype=np.int64)
     z = np.ones(n, dtype=np.int64)
     res = np.empty(7)
-    for r_buffer, computed in ((2 * e + 1.5 * step, True), (2 * e + 2.5 * step, False)):
+    bound = before + 2 * math.sqrt(3) * step
+    for r_buffer, computed in ((2 * e + 1.5 * step, True), (2 * e + 3 * step, True), (bound * (1 + 1e-6), False)):
         s = snap.copy()
         moved_positions(new, s, none, order, a, ref, a, 3, a, a.copy(), z, z.copy(), before, r_buffer, res)
         assert np.array_equal(s, new) and res[0] == 1 and res[1] == 0 and res[6] == 0
         assert bool(res[5]) == computed
         if computed:
-            assert res[4] == exact and res[4] > r_buffer  # the list must be rebuilt: the exact test says so
+            assert res[4] == exact  # a rebuild is decided by res[4] > r_buffer: the exact test's decision
         else:
-            assert exact <= res[4] <= r_buffer
+            assert exact <= res[4] == pytest.approx(bound) and res[4] <= r_buffer
+
+
+@pytest.mark.parametrize("n", [7, 40_000])  # one block, and the blocks of n_blocks
+def test_moved_positions_flags_changes_and_non_finite_positions(n):
+    """The flat pass over 3N values: changed iff some value differs (-0.0 equals 0.0), not finite iff an inf or a
+    NaN, the copy refilled, and the step bound sqrt(3) max_c |step_c| at or above the largest step."""
+    from ase_foam.neighbors import moved_positions, n_blocks
+
+    rng = np.random.default_rng(4)
+    ref = rng.uniform(1.0, 10.0, (n, 3))
+    a = rng.uniform(0.8, 1.2, n)
+    z = np.ones(n, dtype=np.int64)
+    none, order = np.empty((0, 3)), np.empty(0, dtype=np.int64)
+    res = np.empty(7)
+
+    def run(new, snap):
+        s = snap.copy()
+        moved_positions(new, s, none, order, a, ref, a, 3, a, a.copy(), z, z.copy(), 0.0, 1e9, res)
+        assert np.array_equal(s, new, equal_nan=True)  # refilled whatever it holds
+        return bool(res[0]), bool(res[1]), res[4]
+
+    assert n < 100 or n_blocks(n) > 1
+    assert run(ref, ref) == (False, False, 0.0)
+    signed = ref.copy()
+    signed[n // 2, 1] = -0.0
+    zero = signed.copy()
+    zero[n // 2, 1] = 0.0
+    assert run(signed, zero)[:2] == (False, False)
+    for value, flags in (
+        (np.nan, (True, True)),
+        (np.inf, (True, True)),
+        (-np.inf, (True, True)),
+        (5e-324, (True, False)),
+    ):
+        bad = ref.copy()
+        bad[n - 1, 2] = value
+        assert run(bad, ref)[:2] == flags, value
+    new = ref + rng.uniform(-1e-3, 1e-3, (n, 3))
+    changed, not_finite, bound = run(new, ref)  # from an excursion of 0: twice the step bound
+    largest = math.sqrt(np.max(np.sum((new - ref) ** 2, axis=1)))
+    assert changed and not not_finite
+    assert 2 * largest <= bound <= 2 * math.sqrt(3) * largest * (1 + 1e-12)
+    assert bound == pytest.approx(2 * math.sqrt(3) * np.max(np.abs(new - ref)), rel=1e-15)
 
 
 BLOCKED_BUILD = """
