@@ -122,11 +122,23 @@ class _PositionsCall:
     work: np.ndarray
     z_tol: float
     row_forces: np.ndarray  # the kernel's forces in row order, when that is not the user's
+    epsilon: float
+    threads: int | None
     excursion: float = np.inf  # the list's excursion at snap, or a bound on it (inf: unknown)
+
+    def __post_init__(self) -> None:
+        # what each call compares with, read once from the copy (which only a full calculation refills, and
+        # that makes a new _PositionsCall): a few hundred ns of a call at N = 1e3, where the budget is ~6 us
+        self.positions_shape = self.snap.arrays["positions"].shape
+        self.radii_shape = self.radii.shape
+        self.numbers_dtype = self.snap.arrays["numbers"].dtype
+        self.cell_bytes = self.snap.cell.array.tobytes()
+        self.pbc_bytes = self.snap.pbc.tobytes()
 
 
 # the properties of one energy + forces pass, which a call that moved positions only computes directly
 _PASS_PROPERTIES = frozenset(("energy", "free_energy", "forces"))
+_FLOAT64 = np.dtype(np.float64)
 
 
 def raise_if_coincident(status: np.ndarray, positions: np.ndarray) -> None:
@@ -399,29 +411,29 @@ class BubbleCalculator(Calculator):
         """
         fast = self._moved
         snap = self.atoms
-        new = atoms.arrays["positions"]
-        r_new = atoms.arrays.get(RADII)
-        if (
+        arrays = atoms.arrays
+        new = arrays["positions"]
+        r_new = arrays.get(RADII)
+        if (  # dtypes by identity: numpy's float64 is one object; any other goes down the general path
             snap is not fast.snap
             or atoms is snap
             or atoms.constraints
-            or atoms.arrays.keys() != snap.arrays.keys()
-            or new.shape != snap.positions.shape
-            or new.dtype != np.float64
+            or arrays.keys() != snap.arrays.keys()
+            or new.shape != fast.positions_shape
+            or new.dtype is not _FLOAT64
             or not new.flags.c_contiguous
             or r_new is None
-            or r_new.dtype != np.float64
-            or r_new.shape != fast.radii.shape
-            or atoms.numbers.dtype != snap.numbers.dtype
-            or atoms.cell.array.tobytes() != snap.cell.array.tobytes()
-            or atoms.pbc.tobytes() != snap.pbc.tobytes()
+            or r_new.dtype is not _FLOAT64
+            or r_new.shape != fast.radii_shape
+            or arrays["numbers"].dtype is not fast.numbers_dtype
+            or atoms.cell.array.tobytes() != fast.cell_bytes
+            or atoms.pbc.tobytes() != fast.pbc_bytes
         ):
             return None
-        threads = self.parameters.get("threads")
-        if threads is None:
+        if fast.threads is None:
             result = self._moved_pass(name, atoms, fast, snap, new, r_new)
         else:
-            with using_threads(threads):
+            with using_threads(fast.threads):
                 result = self._moved_pass(name, atoms, fast, snap, new, r_new)
         if result is None:
             return None
@@ -432,24 +444,26 @@ class BubbleCalculator(Calculator):
         res = self._moved_res
         nl = fast.nl
         box = fast.box
+        permuted = len(fast.order) > 0
         # sorted rows go to the calculator's own buffer, never handed out; the kernel sets every row
-        forces = fast.row_forces if len(fast.order) else np.empty((len(fast.radii), 3))
+        forces = fast.row_forces if permuted else np.empty(fast.positions_shape)
         status = self._moved_status
-        eps = float(self.parameters["epsilon"])
         energy, ran = kernels.moved_energy_forces(
-            new, snap.positions, fast.work, fast.order, fast.radii, nl.ref_positions, nl.ref_radii, box.dim, r_new,
-            snap.arrays[RADII], atoms.numbers, snap.numbers, fast.excursion, nl.r_buffer, fast.z_tol,
-            box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, eps, forces, status, res,
+            new, snap.arrays["positions"], fast.work, fast.order, fast.radii, nl.ref_positions, nl.ref_radii,
+            box.dim, r_new, snap.arrays[RADII], atoms.arrays["numbers"], snap.arrays["numbers"], fast.excursion,
+            nl.r_buffer, fast.z_tol, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, fast.epsilon, forces,
+            status, res,
         )  # fmt: skip
-        if res[6]:  # radii or numbers changed: the general path (its check_state sees them)
+        changed, not_finite, z_lo, z_hi, excursion, exact, others = res.tolist()  # Python floats: cheaper to test
+        if others:  # radii or numbers changed: the general path (its check_state sees them)
             return None
         snap.info = dict(atoms.info)
-        if not res[0] and name in self.results:
+        if not changed and name in self.results:
             return self.results[name]
         self.results = {}
-        rebuild = bool(res[5]) and res[4] > nl.r_buffer  # a bound (res[5] = 0) is below r_buffer
-        fast.excursion = 0.0 if rebuild else res[4]
-        if res[1] or (box.dim == 2 and res[3] - res[2] > fast.z_tol) or (rebuild and len(fast.order)):
+        rebuild = bool(exact) and excursion > nl.r_buffer  # a bound (exact = 0) is below r_buffer
+        fast.excursion = 0.0 if rebuild else excursion
+        if not_finite or (box.dim == 2 and z_hi - z_lo > fast.z_tol) or (rebuild and permuted):
             # the general path with the copy as refilled: its checks name the problem, its sort is made afresh
             self._moved = None
             self._calculate_snapped(atoms, name, ["positions"])
@@ -460,14 +474,15 @@ class BubbleCalculator(Calculator):
                 nl.build(pos, fast.radii, box)
             status[0] = status[1] = -1
             energy = kernels.energy_forces(
-                pos, fast.radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, eps, forces, status
+                pos, fast.radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, fast.epsilon, forces, status
             )
         self.n_kernel_calls += 1
-        if len(fast.order):
-            if status[0] >= 0:
+        coincident = status[0] >= 0
+        if permuted:
+            if coincident:
                 status[:] = fast.order[status]
             forces = _unsorted(fast.order, forces)
-        if status[0] >= 0:
+        if coincident:
             self._moved = None
             raise_if_coincident(status, snap.positions)
         self.results = {"energy": energy, "free_energy": energy, "forces": forces}
@@ -573,7 +588,9 @@ class BubbleCalculator(Calculator):
             work = np.empty((st.n, 3))
             row_forces = np.empty((st.n, 3))
         z_tol = 1e-3 * float(np.mean(snap.arrays[RADII]))
-        return _PositionsCall(snap, st.box, st.radii, nl, order, work, z_tol, row_forces)
+        eps = float(self.parameters["epsilon"])
+        threads = self.parameters.get("threads")  # set() resets the calculator, and with it this state
+        return _PositionsCall(snap, st.box, st.radii, nl, order, work, z_tol, row_forces, eps, threads)
 
     def _in_zorder(self, st: FoamState) -> tuple[FoamState, np.ndarray, VerletList]:
         """``st`` in the Z-order of the last list build, its list, and the order (refreshed at each rebuild)."""
