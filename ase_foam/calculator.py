@@ -127,6 +127,7 @@ class _PositionsCall:
     excursion: float = np.inf  # the list's excursion at snap, or a bound on it (inf: unknown)
 
     def __post_init__(self) -> None:
+        self.rows_are_copy = bool(len(self.order)) and self.box.dim == 3  # see neighbors.rows_are_copy
         # what each call compares with, read once from the copy (which only a full calculation refills, and
         # that makes a new _PositionsCall): a few hundred ns of a call at N = 1e3, where the budget is ~6 us
         self.positions_shape = self.snap.arrays["positions"].shape
@@ -355,6 +356,27 @@ class BubbleCalculator(Calculator):
             check_minimum_image(radii, box, positions=pos)
         return FoamState(pos, np.ascontiguousarray(radii, dtype=np.float64), box)
 
+    @property
+    def atoms(self) -> Atoms | None:
+        """The calculator's copy of the atoms of the last calculation (ASE's ``Calculator.atoms``).
+
+        After a call in which only the positions of a sorted 3D foam moved,
+        the positions are held in the kernels' row order alone, and this copy
+        is refilled from them when it is read: the call then gathers the
+        user's rows once, instead of copying them and gathering them too
+        (1.21 -> 1.1x the time of the same foam in Z-order at N = 1e5).
+        """
+        stale = self.__dict__.get("_stale")
+        if stale is not None:
+            self._stale = None
+            put_rows(stale.work, stale.order, stale.snap.arrays["positions"])
+        return self.__dict__.get("_atoms_copy")
+
+    @atoms.setter
+    def atoms(self, value: Atoms | None) -> None:
+        self._stale = None
+        self._atoms_copy = value
+
     def reset(self):
         self._spare = self.atoms  # kept for reuse by _snapshot
         self._moved = None
@@ -410,7 +432,7 @@ class BubbleCalculator(Calculator):
         The results are the general path's, bit for bit.
         """
         fast = self._moved
-        snap = self.atoms
+        snap = self._atoms_copy  # as it stands: the pass compares with the rows that hold it
         arrays = atoms.arrays
         new = arrays["positions"]
         r_new = arrays.get(RADII)
@@ -455,6 +477,8 @@ class BubbleCalculator(Calculator):
             status, res,
         )  # fmt: skip
         changed, not_finite, z_lo, z_hi, excursion, exact, others = res.tolist()  # Python floats: cheaper to test
+        if fast.rows_are_copy:
+            self._stale = fast  # the copy's positions are in fast.work now
         if others:  # radii or numbers changed: the general path (its check_state sees them)
             return None
         snap.info = dict(atoms.info)
@@ -484,7 +508,7 @@ class BubbleCalculator(Calculator):
             forces = _unsorted(fast.order, forces)
         if coincident:
             self._moved = None
-            raise_if_coincident(status, snap.positions)
+            raise_if_coincident(status, new)
         self.results = {"energy": energy, "free_energy": energy, "forces": forces}
         return self.results[name]
 
@@ -584,8 +608,8 @@ class BubbleCalculator(Calculator):
             order = np.empty(0, dtype=np.int64)
             work = np.empty((st.n, 3)) if st.box.dim == 2 else np.empty((0, 3))
             row_forces = np.empty((0, 3))
-        else:
-            work = np.empty((st.n, 3))
+        else:  # in 3D the rows are the copy the next call compares with (neighbors.rows_are_copy)
+            work = st.positions.copy() if st.box.dim == 3 else np.empty((st.n, 3))
             row_forces = np.empty((st.n, 3))
         z_tol = 1e-3 * float(np.mean(snap.arrays[RADII]))
         eps = float(self.parameters["epsilon"])

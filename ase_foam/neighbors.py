@@ -588,6 +588,12 @@ _BOUND_SLACK = 1e-9
 
 
 @njit(cache=True, nogil=True, inline="always")
+def rows_are_copy(order, dim):
+    """Whether :func:`moved_positions` keeps the copy in the kernels' sorted rows (3D) rather than in ``snap``."""
+    return order.shape[0] > 0 and dim == 3
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _moved_rows(new, snap, work, order, dim, r_new, r_old, z_new, z_old, k0, k1, res):
     """The copy and checks of :func:`moved_positions` over rows k0 .. k1-1, into ``res``.
 
@@ -603,18 +609,31 @@ def _moved_rows(new, snap, work, order, dim, r_new, r_old, z_new, z_old, k0, k1,
     others = 0
     for k in range(k0, k1):  # a change of radii or numbers sends the call down ASE's full path
         others |= (r_new[k] != r_old[k]) | (z_new[k] != z_old[k])
-    flat_new = new.reshape(-1)
-    flat_snap = snap.reshape(-1)
     step = 0  # the largest |x - x_snap|, and the largest |x|, as magnitudes
     size = 0
-    for k in range(3 * k0, 3 * k1):
-        x = flat_new[k]
-        step = max(step, _magnitude(x - flat_snap[k]))
-        size = max(size, _magnitude(x))
-        flat_snap[k] = x
     z_lo = np.inf
     z_hi = -np.inf
-    if work.shape[0] > 0:  # the kernels' own copy: sorted rows, z = 0 in 2D (read from new: snap is being written)
+    if rows_are_copy(order, dim):
+        # sorted 3D rows: ``work`` is the copy, compared and refilled in row order (the caller refills ``snap``
+        # from it when that is read): one random gather instead of a pass over the user's rows and a gather
+        last = order.shape[0] - 1
+        for k in range(k0, k1):
+            prefetch_row(new, order[min(k + PERMUTE_AHEAD, last)])
+            u = order[k]
+            for c in range(3):
+                x = new[u, c]
+                step = max(step, _magnitude(x - work[k, c]))
+                size = max(size, _magnitude(x))
+                work[k, c] = x
+    else:
+        flat_new = new.reshape(-1)
+        flat_snap = snap.reshape(-1)
+        for k in range(3 * k0, 3 * k1):
+            x = flat_new[k]
+            step = max(step, _magnitude(x - flat_snap[k]))
+            size = max(size, _magnitude(x))
+            flat_snap[k] = x
+    if work.shape[0] > 0 and not rows_are_copy(order, dim):  # 2D: the kernels' rows have z = 0
         permuted = order.shape[0] > 0
         last = order.shape[0] - 1
         for k in range(k0, k1):
@@ -678,7 +697,10 @@ def moved_positions(
     Copies the user's positions ``new`` into the calculator's copy ``snap``
     (both in the user's order) and into ``work``, the kernels' input in their
     row order ``order`` (``work`` empty: the kernels read ``snap``; ``order``
-    empty: the identity), with z = 0 in 2D. On the way it finds whether
+    empty: the identity), with z = 0 in 2D. In 3D with an ``order``, ``work``
+    is the copy: the pass compares with it and refills it alone, and the
+    caller refills ``snap`` from it (:func:`put_rows`) when ``snap`` is read
+    (:func:`rows_are_copy`). On the way it finds whether
     anything moved, whether a position is not finite, the z range, and
     whether the user's radii ``r_new`` or numbers ``z_new`` differ from the
     copy's (see _MOVED_FIELDS for ``res``).

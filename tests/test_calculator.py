@@ -454,6 +454,9 @@ def test_positions_only_calls_are_the_general_paths_bit_for_bit(dim, scattered, 
         same()
     move(1e-4, in_place=False)
     same()
+    # the calculator's copy is the positions of the last call when read (held in sorted rows in between, in 3D)
+    assert atoms.calc._stale is not None or not (scattered and dim == 3)
+    assert np.array_equal(atoms.calc.atoms.positions, atoms.positions) and atoms.calc._stale is None
     calls = atoms.calc.n_kernel_calls
     assert np.array_equal(atoms.get_forces(), ref.get_forces()) and atoms.calc.n_kernel_calls == calls  # cached
     k = int(np.argmax(np.abs(atoms.get_forces()).sum(axis=1)))  # a bubble in contact
