@@ -290,7 +290,9 @@ class BubbleCalculator(Calculator):
         the previous copy has the same arrays (names, shapes, dtypes) and no
         constraints, its arrays, cell and pbc are overwritten instead: the same
         values, without the object. (A reference to ``calc.atoms`` taken earlier
-        therefore follows the calculator's copy, as it would not in ASE.)
+        therefore follows the calculator's copy, as it would not in ASE; after
+        positions-only calls on a sorted 3D foam, from the next read of
+        ``calc.atoms`` on, see :attr:`atoms`.)
         """
         snap = self.atoms if self.atoms is not None else getattr(self, "_spare", None)
         if (
