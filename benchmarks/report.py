@@ -724,8 +724,11 @@ def peers_section(lines):
         "vanish the search of their contacts (O(contacts) each). The Euler step's speed-up moves with these "
         "parts' weight: 1.79x, then 1.68x as its parallel pass got cheaper, and 1.74x with the removal step's "
         "products in place of its roots, 1.83-1.86x with the chunks' owners from marks (at 4b54ffb and at "
-        "the final a19bf0d, shown above). This host's runs scatter: in between, on a busier host, four runs "
-        "gave 1.3-1.8x for 4b54ffb and a70a6c0 alike, in alternation.",
+        "a19bf0d). This host's runs scatter with its load: on a busier host, four runs gave 1.3-1.8x for "
+        "4b54ffb and a70a6c0 alike, in alternation; at ad61b55 (whose kernels, FIRE and Euler step are "
+        "a19bf0d's; only the calculator's pass changed) four runs in a row gave the kernel 1.55-1.84x, "
+        "get_forces 1.30-1.86x, FIRE 1.21-1.88x and the Euler step 1.31-1.49x. Shown above is the run with "
+        "the highest speed-up of the unchanged kernel, the least disturbed.",
         step_parts_text(),
         "",
         "",
