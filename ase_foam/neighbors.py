@@ -603,8 +603,9 @@ def _moved_rows(new, snap, work, order, dim, r_new, r_old, z_new, z_old, k0, k1,
     more still, 7.5 ns). The positions go as one flat run of 3N values, whose
     checks are maxima of integer magnitudes (:func:`_magnitude`): LLVM
     vectorises that loop, and not one over rows of three (0.6 against 2.6 ns
-    per bubble at N = 1e3-1e4). res[4] gets 3 max_c (step_c)^2, a bound on
-    the largest squared step.
+    per bubble at N = 1e3-1e4); sorted 3D rows (:func:`rows_are_copy`) go
+    by the gather instead, whose random reads bound it. res[4] gets
+    3 max_c (step_c)^2, a bound on the largest squared step.
     """
     others = 0
     for k in range(k0, k1):  # a change of radii or numbers sends the call down ASE's full path

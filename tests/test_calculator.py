@@ -492,3 +492,28 @@ def test_positions_only_calls_are_the_general_paths_bit_for_bit(dim, scattered, 
     ref.set_cell(ref.cell * 1.01, scale_atoms=True)
     same()
     assert atoms.get_stress().shape == (6,) and np.array_equal(atoms.get_stress(), ref.get_stress())
+
+
+def test_the_copy_held_in_sorted_rows_is_refilled_for_every_reader(monkeypatch):
+    """After positions-only calls on a sorted 3D foam the copy's positions live in the kernels' rows: ASE's general
+    path, a pickled or deep-copied calculator, and calc.atoms all see the positions of the last call."""
+    import copy
+    import pickle
+
+    from ase_foam import calculator as calc_mod
+
+    monkeypatch.setattr(calc_mod, "SORT_MIN_BUBBLES", 100)
+    monkeypatch.setattr(calc_mod, "SORT_SPREAD", 2.0)
+    atoms = random_foam(300, phi=0.85, dim=3, seed=6)
+    atoms = atoms[np.random.default_rng(3).permutation(len(atoms))]
+    atoms.calc = BubbleCalculator()
+    atoms.get_forces()
+    assert atoms.calc._scattered
+    for step in (1e-5, 2e-5):
+        atoms.positions += step
+        atoms.get_forces()
+        assert atoms.calc._stale is not None  # held in the rows, not yet in the copy
+    for clone in (pickle.loads(pickle.dumps(atoms.calc)), copy.deepcopy(atoms.calc)):
+        assert np.array_equal(clone.atoms.positions, atoms.positions)
+    assert atoms.calc.check_state(atoms) == []  # ASE's comparison reads the refilled copy
+    assert atoms.calc._stale is None and np.array_equal(atoms.calc.atoms.positions, atoms.positions)
