@@ -726,8 +726,8 @@ def peers_section(lines):
         "products in place of its roots, 1.83-1.86x with the chunks' owners from marks (at 4b54ffb and at "
         "a19bf0d). This host's runs scatter with its load: on a busier host, four runs gave 1.3-1.8x for "
         "4b54ffb and a70a6c0 alike, in alternation; at ad61b55 (whose kernels, FIRE and Euler step are "
-        "a19bf0d's; only the calculator's pass changed) four runs in a row gave the kernel 1.55-1.84x, "
-        "get_forces 1.30-1.86x, FIRE 1.21-1.88x and the Euler step 1.31-1.49x. Shown above is the run with "
+        "a19bf0d's; only the calculator's pass changed) five runs over an hour gave the kernel 1.52-1.84x, "
+        "get_forces 1.30-1.86x, FIRE 1.21-1.88x and the Euler step 1.31-1.54x. Shown above is the run with "
         "the highest speed-up of the unchanged kernel, the least disturbed.",
         step_parts_text(),
         "",
