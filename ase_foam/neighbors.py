@@ -81,8 +81,8 @@ def prefetch_row(typingctx, arr, row):
 
 
 @intrinsic
-def _bits_of(typingctx, x):
-    """The IEEE bits of a float64 as an int64."""
+def _float_bits(typingctx, x):
+    """The bits of a float64 as an int64 (a bit cast, no conversion)."""
 
     def codegen(context, builder, sig, args):
         return builder.bitcast(args[0], ir.IntType(64))
@@ -91,8 +91,8 @@ def _bits_of(typingctx, x):
 
 
 @intrinsic
-def _float_of(typingctx, bits):
-    """The float64 whose IEEE bits are ``bits`` (the inverse of :func:`_bits_of`)."""
+def _bits_float(typingctx, i):
+    """The float64 whose bits are the int64 ``i``."""
 
     def codegen(context, builder, sig, args):
         return builder.bitcast(args[0], ir.DoubleType())
@@ -107,7 +107,7 @@ _INF_MAGNITUDE = np.int64(0x7FF0000000000000)  # the bits of +inf: NaNs' magnitu
 @njit(cache=True, nogil=True, inline="always")
 def _magnitude(x):
     """|x|'s bits as an int64: ordered as |x| for finite values and inf, above inf's for NaN (a max that vectorises)."""
-    return _bits_of(x) & _SIGN_OFF
+    return _float_bits(x) & _SIGN_OFF
 
 
 # Threads take fixed blocks of rows (the force loops of :mod:`ase_foam.kernels`, the list build): the block count depends on N only, never on the
@@ -651,7 +651,7 @@ def _moved_rows(new, snap, work, order, dim, r_new, r_old, z_new, z_old, k0, k1,
     res[1] = size >= _INF_MAGNITUDE  # an inf or a NaN
     res[2] = z_lo
     res[3] = z_hi
-    step_c = _float_of(step)
+    step_c = _bits_float(step)
     res[4] = 3.0 * step_c * step_c
     res[5] = 0.0
     res[6] = others

@@ -35,32 +35,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from llvmlite import ir
-from numba import njit, types
-from numba.extending import intrinsic
+from numba import njit
 
-from .neighbors import excursion_term, min_image, top_two
-
-
-@intrinsic
-def _float_bits(typingctx, x):
-    """The bits of a float64 as an int64 (a bit cast, no conversion)."""
-
-    def codegen(context, builder, sig, args):
-        return builder.bitcast(args[0], ir.IntType(64))
-
-    return types.int64(types.float64), codegen
-
-
-@intrinsic
-def _bits_float(typingctx, i):
-    """The float64 whose bits are the int64 ``i``."""
-
-    def codegen(context, builder, sig, args):
-        return builder.bitcast(args[0], ir.DoubleType())
-
-    return types.float64(types.int64), codegen
-
+from .neighbors import _bits_float, _float_bits, excursion_term, min_image, top_two
 
 # the exponent third of the cube root's first guess (bits(x) / 3 + this is within ~3% of x^(1/3))
 _CBRT_SEED = 0x2A9F7893782DA1CE
