@@ -27,7 +27,7 @@ from .geometry import (
     get_radii,
     make_box,
 )
-from .neighbors import _MOVED_FIELDS, VerletList, put_rows, same_array, take_rows
+from .neighbors import _MOVED_FIELDS, VerletList, put_rows, rows_are_copy, same_array, take_rows
 from .threads import check_threads, using_threads
 
 
@@ -127,7 +127,7 @@ class _PositionsCall:
     excursion: float = np.inf  # the list's excursion at snap, or a bound on it (inf: unknown)
 
     def __post_init__(self) -> None:
-        self.rows_are_copy = bool(len(self.order)) and self.box.dim == 3  # see neighbors.rows_are_copy
+        self.rows_are_copy = rows_are_copy(self.order, self.box.dim)  # the pass's own rule
         # what each call compares with, read once from the copy (which only a full calculation refills, and
         # that makes a new _PositionsCall): a few hundred ns of a call at N = 1e3, where the budget is ~6 us
         self.positions_shape = self.snap.arrays["positions"].shape
@@ -610,8 +610,8 @@ class BubbleCalculator(Calculator):
             order = np.empty(0, dtype=np.int64)
             work = np.empty((st.n, 3)) if st.box.dim == 2 else np.empty((0, 3))
             row_forces = np.empty((0, 3))
-        else:  # in 3D the rows are the copy the next call compares with (neighbors.rows_are_copy)
-            work = st.positions.copy() if st.box.dim == 3 else np.empty((st.n, 3))
+        else:  # in 3D the rows are the copy the next call compares with
+            work = st.positions.copy() if rows_are_copy(order, st.box.dim) else np.empty((st.n, 3))
             row_forces = np.empty((st.n, 3))
         z_tol = 1e-3 * float(np.mean(snap.arrays[RADII]))
         eps = float(self.parameters["epsilon"])
