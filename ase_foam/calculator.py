@@ -125,6 +125,7 @@ class _PositionsCall:
     epsilon: float
     threads: int | None
     excursion: float = np.inf  # the list's excursion at snap, or a bound on it (inf: unknown)
+    step_bound: float = np.inf  # the last call's bound on twice its largest step (inf: unknown)
 
     def __post_init__(self) -> None:
         self.rows_are_copy = rows_are_copy(self.order, self.box.dim)  # the pass's own rule
@@ -427,7 +428,9 @@ class BubbleCalculator(Calculator):
         Verlet buffer: five passes over the arrays and a dozen Python calls,
         more than the pair loop at N = 1e3. Here one numba pass
         (:func:`ase_foam.neighbors.moved_positions`) does all of them, and
-        the kernel follows. Returns None, having changed nothing, where the
+        the kernel follows (in row blocks, where the last step makes a rebuild
+        unlikely, the kernel makes the pass as it goes:
+        :func:`ase_foam.kernels.moved_energy_forces`). Returns None, having changed nothing, where the
         call is not of this kind (other arrays, cell or pbc changed, ...); any
         doubt after the pass (a non-finite or off-plane position, a rebuild of
         a sorted list) goes down the general path with the copy refilled.
@@ -472,13 +475,15 @@ class BubbleCalculator(Calculator):
         # sorted rows go to the calculator's own buffer, never handed out; the kernel sets every row
         forces = fast.row_forces if permuted else np.empty(fast.positions_shape)
         status = self._moved_status
+        # the kernel before the pass's verdict, where a step like the last keeps the list valid (else it runs twice)
+        speculate = fast.excursion + 2.0 * fast.step_bound < nl.r_buffer
         energy, ran = kernels.moved_energy_forces(
             new, snap.arrays["positions"], fast.work, fast.order, fast.radii, nl.ref_positions, nl.ref_radii,
             box.dim, r_new, snap.arrays[RADII], atoms.arrays["numbers"], snap.arrays["numbers"], fast.excursion,
             nl.r_buffer, fast.z_tol, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, fast.epsilon, forces,
-            status, res,
+            status, res, speculate,
         )  # fmt: skip
-        changed, not_finite, z_lo, z_hi, excursion, exact, others = res.tolist()  # Python floats: cheaper to test
+        changed, not_finite, z_lo, z_hi, excursion, exact, others, step_bound = res.tolist()  # floats: cheaper to test
         if fast.rows_are_copy:
             self._stale = fast  # the copy's positions are in fast.work now
         if others:  # radii or numbers changed: the general path (its check_state sees them)
@@ -489,6 +494,7 @@ class BubbleCalculator(Calculator):
         self.results = {}
         rebuild = bool(exact) and excursion > nl.r_buffer  # a bound (exact = 0) is below r_buffer
         fast.excursion = 0.0 if rebuild else excursion
+        fast.step_bound = step_bound
         if not_finite or (box.dim == 2 and z_hi - z_lo > fast.z_tol) or (rebuild and permuted):
             # the general path with the copy as refilled: its checks name the problem, its sort is made afresh
             self._moved = None

@@ -30,10 +30,14 @@ from .neighbors import (  # noqa: F401
     BLOCK_ROWS,
     MAX_BLOCKS,
     _block_bounds,
+    any_moved,
+    excursion_decision,
     min_image,
     moved_positions,
+    moved_segment,
     n_blocks,
     prefetch_row,
+    store_moved,
 )
 
 
@@ -62,6 +66,11 @@ PREFETCH = 64
 # From this many bubbles on the force loop takes its owners from _chunk_owners and adds
 # each entry to its owner in list order (see _energy_forces_rows); the flux loop always does
 MARKS_MIN = 10_000
+
+
+# The force loop that makes the calculator's positions pass as it goes (moved_energy_forces) makes it
+# after each PASS_ROWS rows' pairs: 512-8192 cost the same at N = 1e5 (measured)
+PASS_ROWS = 2048
 
 
 # Pairs are processed in chunks of CHUNK list entries, across row boundaries: rows of
@@ -173,7 +182,9 @@ def _box_image(dx, dy, dz, box):
 
 
 @njit(cache=True, nogil=True, inline="always", error_model="numpy")
-def _energy_forces_rows(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, r0, r1, sj, sf, marks, prefetch):
+def _energy_forces_rows(
+    pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, r0, r1, sj, sf, marks, prefetch, moved=None
+):
     """:func:`energy_forces` over rows r0 .. r1-1: forces on bubbles outside them go to (sj, sf).
 
     With ``marks`` the owners come from :func:`_chunk_owners` and each entry
@@ -185,6 +196,13 @@ def _energy_forces_rows(pos, radii, H, Hinv, ortho, offsets, partners, eps, forc
     :data:`MARKS_MIN`). Call it with ``marks`` a constant: each inlined copy
     then has the other scheme's branches folded away (a run-time flag costs
     ~20% at N = 1e3). Both are bit-identical to their row loop (tested).
+
+    With ``moved = (snap, r_new, r_old, z_new, z_old, acc)`` the loop also
+    makes the calculator's positions pass over its rows
+    (:func:`ase_foam.neighbors.moved_segment`, ``pos`` being the user's
+    positions), a segment of :data:`PASS_ROWS` rows after that segment's
+    pairs, while its rows are still in cache. The sums do not change: they
+    run in list order, whatever the segments.
 
     Returns (energy, coincident pairs, end of the spill, which starts at offsets[r0]).
     """
@@ -202,70 +220,77 @@ def _energy_forces_rows(pos, radii, H, Hinv, ortho, offsets, partners, eps, forc
     energy = 0.0
     coincident = 0
     p_lo = offsets[r0]
-    p_hi = offsets[r1]
     spill = p_lo
     i = r0
     owner = r0
     fxi = 0.0
     fyi = 0.0
     fzi = 0.0
-    for p0 in range(p_lo, p_hi, CHUNK):
-        m = min(CHUNK, p_hi - p0)
-        i = _gather_chunk(
-            pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, radii, bs, bs, bs, False,
-            marks, prefetch, mark,
-        )  # fmt: skip
-        for q in range(m):
-            dx = bx[q]
-            dy = by[q]
-            dz = bz[q]
-            if ortho:
-                dx, dy, dz = _box_image(dx, dy, dz, box)
-            r2 = dx * dx + dy * dy + dz * dz
-            s = bs[q]
-            r = np.sqrt(r2)
-            inv_sr = 1.0 / (s * r)
-            touch = (r2 < s * s) & (r2 > 0.0)
-            coincident += r2 == 0.0
-            ov = (s - r) * (r * inv_sr) if touch else 0.0
-            bs[q] = ov * ov  # the pair energy / (eps / 2)
-            g = eps * ov * inv_sr if touch else 0.0
-            bx[q] = g * dx  # the pair force F_ij
-            by[q] = g * dy
-            bz[q] = g * dz
-        for q in range(m):
-            a = bi[q]
-            j = partners[p0 + q]
-            energy += 0.5 * eps * bs[q]
-            fx = bx[q]
-            fy = by[q]
-            fz = bz[q]
-            if marks:
-                forces[a, 0] += fx
-                forces[a, 1] += fy
-                forces[a, 2] += fz
-            else:
-                if a != owner:  # a row ends: its sum goes in where the row-by-row loop puts it
-                    forces[owner, 0] += fxi
-                    forces[owner, 1] += fyi
-                    forces[owner, 2] += fzi
-                    owner = a
-                    fxi = 0.0
-                    fyi = 0.0
-                    fzi = 0.0
-                fxi += fx
-                fyi += fy
-                fzi += fz
-            if r0 <= j < r1:
-                forces[j, 0] -= fx
-                forces[j, 1] -= fy
-                forces[j, 2] -= fz
-            else:
-                sj[spill] = j
-                sf[spill, 0] = fx
-                sf[spill, 1] = fy
-                sf[spill, 2] = fz
-                spill += 1
+    # one segment without a pass; rows of PASS_ROWS with one
+    rows_per_segment = PASS_ROWS if moved is not None else max(r1 - r0, 1)
+    for s0 in range(r0, r1, rows_per_segment):
+        s1 = min(s0 + rows_per_segment, r1)
+        e_hi = offsets[s1]
+        for p0 in range(offsets[s0], e_hi, CHUNK):
+            m = min(CHUNK, e_hi - p0)
+            i = _gather_chunk(
+                pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, radii, bs, bs, bs, False,
+                marks, prefetch, mark,
+            )  # fmt: skip
+            for q in range(m):
+                dx = bx[q]
+                dy = by[q]
+                dz = bz[q]
+                if ortho:
+                    dx, dy, dz = _box_image(dx, dy, dz, box)
+                r2 = dx * dx + dy * dy + dz * dz
+                s = bs[q]
+                r = np.sqrt(r2)
+                inv_sr = 1.0 / (s * r)
+                touch = (r2 < s * s) & (r2 > 0.0)
+                coincident += r2 == 0.0
+                ov = (s - r) * (r * inv_sr) if touch else 0.0
+                bs[q] = ov * ov  # the pair energy / (eps / 2)
+                g = eps * ov * inv_sr if touch else 0.0
+                bx[q] = g * dx  # the pair force F_ij
+                by[q] = g * dy
+                bz[q] = g * dz
+            for q in range(m):
+                a = bi[q]
+                j = partners[p0 + q]
+                energy += 0.5 * eps * bs[q]
+                fx = bx[q]
+                fy = by[q]
+                fz = bz[q]
+                if marks:
+                    forces[a, 0] += fx
+                    forces[a, 1] += fy
+                    forces[a, 2] += fz
+                else:
+                    if a != owner:  # a row ends: its sum goes in where the row-by-row loop puts it
+                        forces[owner, 0] += fxi
+                        forces[owner, 1] += fyi
+                        forces[owner, 2] += fzi
+                        owner = a
+                        fxi = 0.0
+                        fyi = 0.0
+                        fzi = 0.0
+                    fxi += fx
+                    fyi += fy
+                    fzi += fz
+                if r0 <= j < r1:
+                    forces[j, 0] -= fx
+                    forces[j, 1] -= fy
+                    forces[j, 2] -= fz
+                else:
+                    sj[spill] = j
+                    sf[spill, 0] = fx
+                    sf[spill, 1] = fy
+                    sf[spill, 2] = fz
+                    spill += 1
+        if moved is not None:
+            snap, r_new, r_old, z_new, z_old, acc = moved
+            moved_segment(pos, snap, r_new, r_old, z_new, z_old, s0, s1, acc)
     if r1 > r0 and not marks:
         forces[owner, 0] += fxi
         forces[owner, 1] += fyi
@@ -274,8 +299,15 @@ def _energy_forces_rows(pos, radii, H, Hinv, ortho, offsets, partners, eps, forc
 
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
-def energy_forces_blocks(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status, nblocks, spill=None):
-    """:func:`energy_forces` with the rows in ``nblocks`` blocks, one thread each (any thread count)."""
+def energy_forces_blocks(
+    pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, status, nblocks, spill=None, moved=None
+):
+    """:func:`energy_forces` with the rows in ``nblocks`` blocks, one thread each (any thread count).
+
+    ``moved = (snap, r_new, r_old, z_new, z_old, acc)``, ``acc`` (nblocks, 3):
+    each block also makes the calculator's positions pass over its rows
+    (:func:`_energy_forces_rows`), into its row of ``acc``.
+    """
     n = pos.shape[0]
     bounds = _block_bounds(n, nblocks)
     sj, sf = _spill_room(offsets[n] if nblocks > 1 else 0, spill, 3)
@@ -284,15 +316,28 @@ def energy_forces_blocks(pos, radii, H, Hinv, ortho, offsets, partners, eps, for
     spilled = np.zeros(nblocks, dtype=np.int64)
     ahead = n >= PREFETCH_MIN
     for b in prange(nblocks):
-        if ahead:  # two call sites: each inlined copy has the flag as a constant
+        r0 = bounds[b]
+        r1 = bounds[b + 1]
+        if moved is not None:  # the flags are constants at each call site: each inlined copy keeps its own code
+            snap, r_new, r_old, z_new, z_old, acc = moved
+            block_moved = (snap, r_new, r_old, z_new, z_old, acc[b])
+            if ahead:
+                e, c, end = _energy_forces_rows(
+                    pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, r0, r1, sj, sf, True, True, block_moved
+                )
+            else:
+                e, c, end = _energy_forces_rows(
+                    pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, r0, r1, sj, sf, True, False,
+                    block_moved,
+                )  # fmt: skip
+        elif ahead:
             e, c, end = _energy_forces_rows(
-                pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, bounds[b], bounds[b + 1], sj, sf, True, True
+                pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, r0, r1, sj, sf, True, True
             )
         else:
             e, c, end = _energy_forces_rows(
-                pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, bounds[b], bounds[b + 1], sj, sf, True,
-                False,
-            )  # fmt: skip
+                pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, r0, r1, sj, sf, True, False
+            )
         energies[b] = e
         coincident[b] = c
         spilled[b] = end
@@ -388,17 +433,42 @@ def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, st
 @njit(cache=True, nogil=True)
 def moved_energy_forces(
     new, snap, work, order, radii, ref_pos, ref_rad, dim, r_new, r_old, z_new, z_old, excursion, r_buffer, z_tol,
-    H, Hinv, ortho, offsets, partners, eps, forces, status, res,
+    H, Hinv, ortho, offsets, partners, eps, forces, status, res, speculate,
 ):  # fmt: skip
     """A calculator call in which at most the positions moved: :func:`ase_foam.neighbors.moved_positions`, then
     :func:`energy_forces` on the kernels' rows (``work``, or ``snap`` where empty) where that pass leaves nothing
     to decide, in one call from Python (a dispatch costs ~1-2 us, a tenth of the pair loop at N = 1e3).
 
-    Returns (energy, whether the kernel ran). It does not run where nothing
-    moved, a position is not finite, radii or numbers changed, a 2D foam
-    left its plane by more than ``z_tol``, or the list must be rebuilt: the
-    caller decides those from ``res`` as after :func:`moved_positions`.
+    Returns (energy, whether the kernel's result stands). It does not
+    where nothing moved, a position is not finite, radii or numbers changed,
+    a 2D foam left its plane by more than ``z_tol``, or the list must be
+    rebuilt: the caller decides those from ``res`` as after
+    :func:`moved_positions`.
+
+    With ``speculate``, in row blocks, where the kernels read the copy
+    (``work`` empty: 3D in the user's order) and something moved, the force
+    loop reads ``new`` and makes the pass as it goes
+    (:func:`energy_forces_blocks`): at N = 1e5 the pass then streams the
+    arrays while the loop has them in cache, instead of evicting the
+    loop's state before it runs: ``get_forces`` at N = 1e5 went 62 -> 54 ns per bubble, 1.33x -> 1.15x
+    the loop alone (measured, interleaved with the pass then the loop). Its
+    result is the same, bit for bit, and stands unless the pass finds one of
+    the cases above; the caller speculates only where the last step makes a
+    rebuild unlikely, as the loop is then made again.
     """
+    n = snap.shape[0]
+    nblocks = n_blocks(n)
+    if speculate and nblocks > 1 and work.shape[0] == 0 and any_moved(new, snap):
+        acc = np.zeros((nblocks, 3), dtype=np.int64)
+        status[0] = -1
+        status[1] = -1
+        energy = energy_forces_blocks(
+            new, radii, H, Hinv, ortho, offsets, partners, eps, forces, status, nblocks, None,
+            (snap, r_new, r_old, z_new, z_old, acc),
+        )  # fmt: skip
+        store_moved(res, acc[:, 0].max(), acc[:, 1].max(), np.inf, -np.inf, acc[:, 2].max())
+        excursion_decision(res, excursion, r_buffer, snap, radii, ref_pos, ref_rad)
+        return energy, not (res[1] != 0.0 or res[6] != 0.0 or (res[5] != 0.0 and res[4] > r_buffer))
     moved_positions(new, snap, work, order, radii, ref_pos, ref_rad, dim, r_new, r_old, z_new, z_old, excursion,
                     r_buffer, res)  # fmt: skip
     if res[0] == 0.0 or res[1] != 0.0 or res[6] != 0.0 or (res[5] != 0.0 and res[4] > r_buffer):

@@ -581,8 +581,8 @@ def max_pair_excursion(pos, radii, ref_pos, ref_radii):
     return np.inf if nan else top1 + top2
 
 
-# what moved_positions reports: [changed, not finite, z min, z max, excursion, exact, others changed]
-_MOVED_FIELDS = 7
+# what moved_positions reports: [changed, not finite, z min, z max, excursion, exact, others changed, step bound]
+_MOVED_FIELDS = 8
 # relative slack of the excursion bound, far above its round-off: the bound never falls below the exact value
 _BOUND_SLACK = 1e-9
 
@@ -607,9 +607,7 @@ def _moved_rows(new, snap, work, order, dim, r_new, r_old, z_new, z_old, k0, k1,
     by the gather instead, whose random reads bound it. res[4] gets
     3 max_c (step_c)^2, a bound on the largest squared step.
     """
-    others = 0
-    for k in range(k0, k1):  # a change of radii or numbers sends the call down ASE's full path
-        others |= (r_new[k] != r_old[k]) | (z_new[k] != z_old[k])
+    others = _others_changed(r_new, r_old, z_new, z_old, k0, k1, 0)
     step = 0  # the largest |x - x_snap|, and the largest |x|, as magnitudes
     size = 0
     z_lo = np.inf
@@ -627,13 +625,7 @@ def _moved_rows(new, snap, work, order, dim, r_new, r_old, z_new, z_old, k0, k1,
                 size = max(size, _magnitude(x))
                 work[k, c] = x
     else:
-        flat_new = new.reshape(-1)
-        flat_snap = snap.reshape(-1)
-        for k in range(3 * k0, 3 * k1):
-            x = flat_new[k]
-            step = max(step, _magnitude(x - flat_snap[k]))
-            size = max(size, _magnitude(x))
-            flat_snap[k] = x
+        step, size = _copy_flat(new, snap, k0, k1, step, size)
     if work.shape[0] > 0 and not rows_are_copy(order, dim):  # 2D: the kernels' rows have z = 0
         permuted = order.shape[0] > 0
         last = order.shape[0] - 1
@@ -647,6 +639,54 @@ def _moved_rows(new, snap, work, order, dim, r_new, r_old, z_new, z_old, k0, k1,
             work[k, 0] = new[u, 0]
             work[k, 1] = new[u, 1]
             work[k, 2] = 0.0 if dim == 2 else z
+    store_moved(res, step, size, z_lo, z_hi, others)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _others_changed(r_new, r_old, z_new, z_old, k0, k1, others):
+    """``others`` or whether radii or numbers differ over rows k0 .. k1-1 (a change sends a call down ASE's full path)."""
+    for q in range(k0, k1):
+        k = np.uint64(q)
+        others |= (r_new[k] != r_old[k]) | (z_new[k] != z_old[k])
+    return others
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _copy_flat(new, snap, k0, k1, step, size):
+    """Rows k0 .. k1-1 of ``new`` into ``snap`` as one flat run, with the running maxima ``step`` of
+    |x - x_snap| and ``size`` of |x| as magnitudes (:func:`_magnitude`).
+
+    The indices are unsigned: with signed ones, and k0 not a constant, the
+    wraparound of negative indices made LLVM vectorise the loop by gathers.
+    """
+    flat_new = new.reshape(-1)
+    flat_snap = snap.reshape(-1)
+    for q in range(3 * k0, 3 * k1):
+        k = np.uint64(q)
+        x = flat_new[k]
+        step = max(step, _magnitude(x - flat_snap[k]))
+        size = max(size, _magnitude(x))
+        flat_snap[k] = x
+    return step, size
+
+
+@njit(cache=True, nogil=True)
+def moved_segment(new, snap, r_new, r_old, z_new, z_old, k0, k1, acc):
+    """The positions pass of :func:`moved_positions` (3D, user's order) over rows k0 .. k1-1, for a force
+    loop that reads ``new`` and makes the pass as it goes (:func:`ase_foam.kernels.moved_energy_forces`).
+
+    ``acc = [step, size, others]`` (int64) carries the running maxima of
+    :func:`_copy_flat` and the radii or numbers check. Not inlined: compiled
+    on its own its loops vectorise, and inlined into the force loop they did
+    not (0.6 against ~3 ns per bubble, measured at N = 1e4).
+    """
+    acc[0], acc[1] = _copy_flat(new, snap, k0, k1, acc[0], acc[1])
+    acc[2] = _others_changed(r_new, r_old, z_new, z_old, k0, k1, acc[2])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def store_moved(res, step, size, z_lo, z_hi, others):
+    """The pass's maxima and checks into ``res`` (see _MOVED_FIELDS): res[4] gets 3 max_c (step_c)^2."""
     res[0] = step != 0  # x - x_snap is +-0 only where x == x_snap; NaN or inf on either side is not
     res[1] = size >= _INF_MAGNITUDE  # an inf or a NaN
     res[2] = z_lo
@@ -655,6 +695,19 @@ def _moved_rows(new, snap, work, order, dim, r_new, r_old, z_new, z_old, k0, k1,
     res[4] = 3.0 * step_c * step_c
     res[5] = 0.0
     res[6] = others
+    res[7] = np.inf
+
+
+@njit(cache=True, nogil=True, inline="always")
+def any_moved(new, snap):
+    """Whether some value of ``new`` differs from ``snap``'s (as :func:`moved_positions` tells), stopping at the first."""
+    flat_new = new.reshape(-1)
+    flat_snap = snap.reshape(-1)
+    for q in range(flat_new.shape[0]):
+        k = np.uint64(q)
+        if _magnitude(flat_new[k] - flat_snap[k]) != 0:
+            return True
+    return False
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -665,9 +718,11 @@ def _moved_blocks(new, snap, work, order, dim, r_new, r_old, z_new, z_old, nbloc
         _moved_rows(new, snap, work, order, dim, r_new, r_old, z_new, z_old, bounds[b], bounds[b + 1], per[b])
     res[:] = per[0]
     for b in range(1, nblocks):  # every field merges exactly (or, min, max)
-        for f in (0, 1, 3, 4, 6):
+        for f in (0, 1, 3, 6):
             res[f] = max(res[f], per[b, f])
         res[2] = min(res[2], per[b, 2])
+        step2 = per[b, 4]  # NaN (a NaN position) stays NaN, as in the maxima of one block
+        res[4] = step2 if step2 > res[4] or step2 != step2 else res[4]
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -722,13 +777,21 @@ def moved_positions(
         _moved_blocks(new, snap, work, order, dim, r_new, r_old, z_new, z_old, nblocks, res)
     else:
         _moved_rows(new, snap, work, order, dim, r_new, r_old, z_new, z_old, 0, n, res)
+    excursion_decision(res, excursion, r_buffer, work if work.shape[0] > 0 else snap, radii, ref_pos, ref_rad)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def excursion_decision(res, excursion, r_buffer, rows, radii, ref_pos, ref_rad):
+    """After the pass: res[7] = twice the bound on the largest step, and res[4] the excursion's bound
+    (res[5] = 0) where it stays below ``r_buffer``, else the exact excursion of ``rows`` (res[5] = 1)."""
     if res[1] or res[6]:
         return  # the caller takes the general path, which names the problem
-    bound = excursion + 2.0 * math.sqrt(res[4])
+    res[7] = 2.0 * math.sqrt(res[4])
+    bound = excursion + res[7]
     if bound + _BOUND_SLACK * (abs(bound) + r_buffer) <= r_buffer:
         res[4] = bound
         return
-    res[4] = excursion_tops(work if work.shape[0] > 0 else snap, radii, ref_pos, ref_rad)[1]
+    res[4] = excursion_tops(rows, radii, ref_pos, ref_rad)[1]
     res[5] = 1.0
 
 

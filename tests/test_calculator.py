@@ -409,16 +409,35 @@ class _GeneralPathOnly(BubbleCalculator):
         return None
 
 
-@pytest.mark.parametrize("dim, scattered", [(3, False), (2, False), (3, True)])
-def test_positions_only_calls_are_the_general_paths_bit_for_bit(dim, scattered, monkeypatch):
-    """The one-pass call (positions moved, nothing else) gives the general path's results and sees every change."""
+@pytest.mark.parametrize(
+    "dim, scattered, n", [(3, False, 300), (2, False, 300), (3, True, 300), (3, False, 40_000)],
+    ids=["3D", "2D", "3D-scattered", "3D-blocks"],
+)  # fmt: skip
+def test_positions_only_calls_are_the_general_paths_bit_for_bit(dim, scattered, n, monkeypatch):
+    """The one-pass call (positions moved, nothing else) gives the general path's results and sees every change.
+
+    In row blocks (N = 40,000) the force loop makes the pass as it goes where
+    the last step makes a rebuild unlikely: the 0.2 move after small ones is
+    such a speculation that the pass then turns down (the loop runs again).
+    """
     from ase_foam import calculator as calc_mod
+    from ase_foam import kernels
     from ase_foam.geometry import FoamInputError
 
     if scattered:  # sorted internally from a small N on, so that the test stays small
         monkeypatch.setattr(calc_mod, "SORT_MIN_BUBBLES", 100)
         monkeypatch.setattr(calc_mod, "SORT_SPREAD", 2.0)
-    atoms = random_foam(300, phi=0.85, dim=dim, seed=4)
+    outcomes = []  # (speculation allowed, the kernel's result stood, the list must be rebuilt) of each such call
+    moved_energy_forces = kernels.moved_energy_forces
+
+    def recorded(*args):
+        energy, ran = moved_energy_forces(*args)
+        res, r_buffer = args[-2], args[13]
+        outcomes.append((args[-1], ran, bool(res[5]) and res[4] > r_buffer))
+        return energy, ran
+
+    monkeypatch.setattr(kernels, "moved_energy_forces", recorded)
+    atoms = random_foam(n, phi=0.85, dim=dim, seed=4)
     if scattered:
         atoms = atoms[np.random.default_rng(2).permutation(len(atoms))]
     ref = atoms.copy()
@@ -483,15 +502,21 @@ def test_positions_only_calls_are_the_general_paths_bit_for_bit(dim, scattered, 
             atoms.get_forces()
         atoms.positions[4, 2] = ref.positions[4, 2]
         same()
+    left = atoms.positions[21].copy()
     atoms.positions[21] = atoms.positions[20]
-    with pytest.raises(CoincidentBubblesError, match=r"bubbles (20 and 21|21 and 20)"):
-        atoms.get_forces()
-    atoms.positions[21] = ref.positions[21]
+    ref.positions = atoms.positions  # the same list builds: their order sets the forces' round-off
+    for each in (atoms, ref):
+        with pytest.raises(CoincidentBubblesError, match=r"bubbles (20 and 21|21 and 20)"):
+            each.get_forces()
+    atoms.positions[21] = left
+    ref.positions = atoms.positions
     same()
     atoms.set_cell(atoms.cell * 1.01, scale_atoms=True)  # a new cell: the general path
     ref.set_cell(ref.cell * 1.01, scale_atoms=True)
     same()
     assert atoms.get_stress().shape == (6,) and np.array_equal(atoms.get_stress(), ref.get_stress())
+    if n >= 2 * kernels.BLOCK_ROWS:  # speculations that stood, and one that a rebuild turned down
+        assert (True, True, False) in outcomes and (True, False, True) in outcomes
 
 
 def test_the_copy_held_in_sorted_rows_is_refilled_for_every_reader(monkeypatch):

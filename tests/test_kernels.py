@@ -122,6 +122,55 @@ def test_force_loop_from_marks_min_on_adds_per_entry():
     assert status[0] == -1 and e == e_ref and np.array_equal(f, f_ref)
 
 
+def test_the_force_loop_that_makes_the_positions_pass_is_the_pass_then_the_loop_bit_for_bit():
+    """moved_energy_forces with ``speculate`` (row blocks: the loop reads the user's positions and makes the
+    pass as it goes) leaves the copy, the pass's report, energy and forces as the pass followed by the loop."""
+    from ase_foam.neighbors import _MOVED_FIELDS
+
+    n = 2 * kernels.BLOCK_ROWS + 1000
+    assert kernels.n_blocks(n) > 1
+    atoms = random_foam(n, phi=0.8, seed=8)
+    pos, radii, box, nl = _listed(atoms, skin=0.3)
+    numbers = atoms.numbers.copy()
+    rng = np.random.default_rng(3)
+    small = pos + 1e-4 * rng.standard_normal(pos.shape)
+    big = small.copy()
+    big[17] += 0.6 * nl.r_buffer  # with another bubble's term, past the buffer
+    big[n - 5] -= 0.6 * nl.r_buffer
+    not_finite = small.copy()
+    not_finite[n - 1, 2] = np.nan
+    grown, renumbered = radii.copy(), numbers.copy()
+    grown[n // 2] *= 1.01
+    renumbered[3] = 7
+    cases = {
+        "moved": (small, radii, numbers),
+        "unchanged": (pos, radii, numbers),
+        "past the buffer": (big, radii, numbers),
+        "not finite": (not_finite, radii, numbers),
+        "radii changed": (small, grown, numbers),
+        "numbers changed": (small, radii, renumbered),
+    }
+    none, order = np.empty((0, 3)), np.empty(0, dtype=np.int64)
+    for name, (new, r_new, z_new) in cases.items():
+        out = {}
+        for speculate in (False, True):
+            snap, forces = pos.copy(), np.full_like(pos, np.nan)
+            status, res = np.full(2, -1, dtype=np.int64), np.full(_MOVED_FIELDS, np.nan)
+            energy, ran = kernels.moved_energy_forces(
+                new, snap, none, order, radii, nl.ref_positions, nl.ref_radii, 3, r_new, radii, z_new, numbers,
+                0.0, nl.r_buffer, 1.0, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, forces, status,
+                res, speculate,
+            )  # fmt: skip
+            out[speculate] = energy, ran, snap, forces, res
+        (e0, ran0, snap0, f0, res0), (e1, ran1, snap1, f1, res1) = out[False], out[True]
+        assert ran0 == ran1 == (name == "moved"), name
+        assert np.array_equal(snap0, snap1, equal_nan=True) and np.array_equal(snap1, new, equal_nan=True), name
+        assert np.array_equal(res0, res1, equal_nan=True), name
+        if ran0:
+            assert e0 == e1 and np.array_equal(f0, f1), name
+    assert res0[6] == 1  # the last case's report: numbers changed
+
+
 @njit
 def row_by_row_flux(pos, radii, inv_radii, H, Hinv, ortho, dim, offsets, partners, eps, forces, flux, force_scale):
     """The flux loop's order: each pair added to its owner, then to its partner, in list order."""

@@ -9,7 +9,7 @@ from conftest import dense_foam
 
 from ase_foam.build import morton_order, random_foam, weibull_radii
 from ase_foam.geometry import box_of
-from ase_foam.neighbors import VerletList, build_half_list, max_pair_excursion
+from ase_foam.neighbors import _MOVED_FIELDS, VerletList, build_half_list, max_pair_excursion
 
 
 def brute_pairs_within(pos, a, cell, dim, rb):
@@ -155,7 +155,7 @@ def test_moved_positions_bounds_the_excursion_and_computes_it_when_the_bound_rea
     none = np.empty((0, 3))
     order = np.empty(0, dtype=np.int64)
     z = np.ones(n, dtype=np.int64)
-    res = np.empty(7)
+    res = np.empty(_MOVED_FIELDS)
     bound = before + 2 * math.sqrt(3) * step
     for r_buffer, computed in ((2 * e + 1.5 * step, True), (2 * e + 3 * step, True), (bound * (1 + 1e-6), False)):
         s = snap.copy()
@@ -179,7 +179,7 @@ def test_moved_positions_flags_changes_and_non_finite_positions(n):
     a = rng.uniform(0.8, 1.2, n)
     z = np.ones(n, dtype=np.int64)
     none, order = np.empty((0, 3)), np.empty(0, dtype=np.int64)
-    res = np.empty(7)
+    res = np.empty(_MOVED_FIELDS)
 
     def run(new, snap):
         s = snap.copy()
