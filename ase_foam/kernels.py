@@ -69,7 +69,7 @@ MARKS_MIN = 10_000
 
 
 # The force loop that makes the calculator's positions pass as it goes (moved_energy_forces) makes it
-# after each PASS_ROWS rows' pairs: 512-8192 cost the same at N = 1e5 (measured)
+# over PASS_ROWS rows at a time: 512-8192 cost the same at N = 1e5 (measured)
 PASS_ROWS = 2048
 
 
@@ -200,9 +200,8 @@ def _energy_forces_rows(
     With ``moved = (snap, r_new, r_old, z_new, z_old, acc)`` the loop also
     makes the calculator's positions pass over its rows
     (:func:`ase_foam.neighbors.moved_segment`, ``pos`` being the user's
-    positions), a segment of :data:`PASS_ROWS` rows after that segment's
-    pairs, while its rows are still in cache. The sums do not change: they
-    run in list order, whatever the segments.
+    positions), :data:`PASS_ROWS` rows at a time once their pairs are done,
+    while those rows are still in cache. The sums are the loop's alone.
 
     Returns (energy, coincident pairs, end of the spill, which starts at offsets[r0]).
     """
@@ -220,77 +219,78 @@ def _energy_forces_rows(
     energy = 0.0
     coincident = 0
     p_lo = offsets[r0]
+    p_hi = offsets[r1]
     spill = p_lo
     i = r0
     owner = r0
     fxi = 0.0
     fyi = 0.0
     fzi = 0.0
-    # one segment without a pass; rows of PASS_ROWS with one
-    rows_per_segment = PASS_ROWS if moved is not None else max(r1 - r0, 1)
-    for s0 in range(r0, r1, rows_per_segment):
-        s1 = min(s0 + rows_per_segment, r1)
-        e_hi = offsets[s1]
-        for p0 in range(offsets[s0], e_hi, CHUNK):
-            m = min(CHUNK, e_hi - p0)
-            i = _gather_chunk(
-                pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, radii, bs, bs, bs, False,
-                marks, prefetch, mark,
-            )  # fmt: skip
-            for q in range(m):
-                dx = bx[q]
-                dy = by[q]
-                dz = bz[q]
-                if ortho:
-                    dx, dy, dz = _box_image(dx, dy, dz, box)
-                r2 = dx * dx + dy * dy + dz * dz
-                s = bs[q]
-                r = np.sqrt(r2)
-                inv_sr = 1.0 / (s * r)
-                touch = (r2 < s * s) & (r2 > 0.0)
-                coincident += r2 == 0.0
-                ov = (s - r) * (r * inv_sr) if touch else 0.0
-                bs[q] = ov * ov  # the pair energy / (eps / 2)
-                g = eps * ov * inv_sr if touch else 0.0
-                bx[q] = g * dx  # the pair force F_ij
-                by[q] = g * dy
-                bz[q] = g * dz
-            for q in range(m):
-                a = bi[q]
-                j = partners[p0 + q]
-                energy += 0.5 * eps * bs[q]
-                fx = bx[q]
-                fy = by[q]
-                fz = bz[q]
-                if marks:
-                    forces[a, 0] += fx
-                    forces[a, 1] += fy
-                    forces[a, 2] += fz
-                else:
-                    if a != owner:  # a row ends: its sum goes in where the row-by-row loop puts it
-                        forces[owner, 0] += fxi
-                        forces[owner, 1] += fyi
-                        forces[owner, 2] += fzi
-                        owner = a
-                        fxi = 0.0
-                        fyi = 0.0
-                        fzi = 0.0
-                    fxi += fx
-                    fyi += fy
-                    fzi += fz
-                if r0 <= j < r1:
-                    forces[j, 0] -= fx
-                    forces[j, 1] -= fy
-                    forces[j, 2] -= fz
-                else:
-                    sj[spill] = j
-                    sf[spill, 0] = fx
-                    sf[spill, 1] = fy
-                    sf[spill, 2] = fz
-                    spill += 1
-        if moved is not None:
+    passed = r0  # rows before it have had the pass
+    for p0 in range(p_lo, p_hi, CHUNK):
+        m = min(CHUNK, p_hi - p0)
+        i = _gather_chunk(
+            pos, radii, offsets, partners, p0, m, i, bi, bx, by, bz, bs, H, Hinv, ortho, radii, bs, bs, bs, False,
+            marks, prefetch, mark,
+        )  # fmt: skip
+        if moved is not None and i - passed >= PASS_ROWS:  # rows before i have all their pairs done
             snap, r_new, r_old, z_new, z_old, acc = moved
-            moved_segment(pos, snap, r_new, r_old, z_new, z_old, s0, s1, acc)
+            moved_segment(pos, snap, r_new, r_old, z_new, z_old, passed, i, acc)
+            passed = i
+        for q in range(m):
+            dx = bx[q]
+            dy = by[q]
+            dz = bz[q]
+            if ortho:
+                dx, dy, dz = _box_image(dx, dy, dz, box)
+            r2 = dx * dx + dy * dy + dz * dz
+            s = bs[q]
+            r = np.sqrt(r2)
+            inv_sr = 1.0 / (s * r)
+            touch = (r2 < s * s) & (r2 > 0.0)
+            coincident += r2 == 0.0
+            ov = (s - r) * (r * inv_sr) if touch else 0.0
+            bs[q] = ov * ov  # the pair energy / (eps / 2)
+            g = eps * ov * inv_sr if touch else 0.0
+            bx[q] = g * dx  # the pair force F_ij
+            by[q] = g * dy
+            bz[q] = g * dz
+        for q in range(m):
+            a = bi[q]
+            j = partners[p0 + q]
+            energy += 0.5 * eps * bs[q]
+            fx = bx[q]
+            fy = by[q]
+            fz = bz[q]
+            if marks:
+                forces[a, 0] += fx
+                forces[a, 1] += fy
+                forces[a, 2] += fz
+            else:
+                if a != owner:  # a row ends: its sum goes in where the row-by-row loop puts it
+                    forces[owner, 0] += fxi
+                    forces[owner, 1] += fyi
+                    forces[owner, 2] += fzi
+                    owner = a
+                    fxi = 0.0
+                    fyi = 0.0
+                    fzi = 0.0
+                fxi += fx
+                fyi += fy
+                fzi += fz
+            if r0 <= j < r1:
+                forces[j, 0] -= fx
+                forces[j, 1] -= fy
+                forces[j, 2] -= fz
+            else:
+                sj[spill] = j
+                sf[spill, 0] = fx
+                sf[spill, 1] = fy
+                sf[spill, 2] = fz
+                spill += 1
+    if moved is not None:
+        snap, r_new, r_old, z_new, z_old, acc = moved
+        moved_segment(pos, snap, r_new, r_old, z_new, z_old, passed, r1, acc)
     if r1 > r0 and not marks:
         forces[owner, 0] += fxi
         forces[owner, 1] += fyi
