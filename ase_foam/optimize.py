@@ -59,9 +59,9 @@ from numba import njit
 from . import kernels
 from .calculator import BubbleCalculator, raise_if_coincident
 from .geometry import check_minimum_image
-from .neighbors import max_image_contacts, n_blocks, rebuild, refresh
+from .neighbors import max_image_contacts, n_blocks, rebuild
 from .threads import using_threads
-from .vectors import axpby_blocks, capped_step, dot_blocks, max_norm_blocks, move_blocks
+from .vectors import axpby_blocks, dot_blocks, force_sums, kick, max_norm_blocks, mix_move
 
 # stop codes of the numba loop
 RUNNING, CONVERGED, UNJAMMED, STALLED, NONFINITE, COINCIDENT, MULTIPLE = 0, 1, 2, 3, 4, 5, 6
@@ -182,9 +182,11 @@ def fire_steps(
     # from N = 2 * BLOCK_ROWS on the vector updates run in the kernels' row blocks over the threads
     nb = n_blocks(n)
     spill = kernels.spill_for(offsets, kernels.spill_buffers(0, 3))  # kept: a fresh one faults its pages each call
+    sums = np.empty(4)  # [max |F_i|^2, F . v, F . F, v . v] of the state: one pass (vectors.force_sums)
     while True:
+        force_sums(forces, vel, nb, sums)
         # convergence before every step, as ASE's irun
-        if _max_force(forces, nb) < fmax:
+        if math.sqrt(sums[0]) < fmax:
             stop = CONVERGED
             break
         if n > 0 and energy / n < energy_floor:
@@ -192,7 +194,11 @@ def fire_steps(
             break
         if steps >= max_steps:
             break
-        P = _dot(forces, vel, nb)
+        P = sums[1]
+        fnorm = math.sqrt(sums[2])
+        mix = False  # v <- a v + b F, in the pass that moves (vectors.mix_move)
+        a = 1.0
+        b = 0.0
         if variant2:
             if P > 0.0:
                 istate[0] += 1
@@ -213,16 +219,16 @@ def fire_steps(
                     alpha = alpha_start
                 _axpby(pos, 1.0, -0.5 * dt, vel, nb)  # half a step back, from rest
                 vel[:, :] = 0.0
-            _axpby(vel, 1.0, dt, forces, nb)
-            vnorm = math.sqrt(_dot(vel, vel, nb))
-            fnorm = math.sqrt(_dot(forces, forces, nb))
+            vnorm = math.sqrt(kick(vel, forces, dt, nb))  # v <- v + dt F, and |v| after it
             if fnorm > 0.0:
-                _axpby(vel, 1.0 - alpha, alpha * vnorm / fnorm, forces, nb)
+                mix = True
+                a = 1.0 - alpha
+                b = alpha * vnorm / fnorm
         elif istate[2] > 0:  # original FIRE: no power check before the first move (as ASE)
             if P > 0.0:
-                vnorm = math.sqrt(_dot(vel, vel, nb))
-                fnorm = math.sqrt(_dot(forces, forces, nb))
-                _axpby(vel, 1.0 - alpha, alpha * vnorm / fnorm, forces, nb)
+                mix = True
+                a = 1.0 - alpha
+                b = alpha * math.sqrt(sums[3]) / fnorm
                 if istate[0] > n_min:
                     dt = min(dt * f_inc, dt_max)
                     alpha *= f_alpha
@@ -233,23 +239,14 @@ def fire_steps(
                 alpha = alpha_start
                 dt *= f_dec
                 istate[0] = 0
-        if not variant2:
-            _axpby(vel, 1.0, dt, forces, nb)
-        # position update, optionally capping each bubble's displacement, and the list brought up to date
-        if nb > 1:
-            rebuilt = move_blocks(pos, vel, dt, maxstep, radii, ref_pos, ref_rad, nb) > r_buffer[0]
-            if rebuilt:
-                offsets, partners, _ = rebuild(
-                    pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, partners
-                )
-        else:
-            for i in range(n):
-                sx, sy, sz = capped_step(vel, i, dt, maxstep)
-                pos[i, 0] += sx
-                pos[i, 1] += sy
-                pos[i, 2] += sz
-            offsets, partners, rebuilt = refresh(
-                pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, offsets, partners
+        # the mixing, (original FIRE) the kick, the move, optionally capping each bubble's displacement, and
+        # the list's excursion, in one pass; the list rebuilt where that passes the buffer
+        kick_dt = 0.0 if variant2 else dt
+        excursion = mix_move(pos, vel, forces, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, nb, mix)
+        rebuilt = excursion > r_buffer[0]
+        if rebuilt:
+            offsets, partners, _ = rebuild(
+                pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, partners
             )
         istate[2] += 1
         steps += 1

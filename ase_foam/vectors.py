@@ -7,10 +7,14 @@ dot products that steer it) run in the same blocks here, one thread each.
 
 * Element-wise updates give the same values in any blocking.
 * Maxima (the largest force, the two largest excursions) merge exactly.
-* Dot products are summed row by row inside a block, then block by block in
-  block order: the same sum for any thread count, though not the same
-  rounding as BLAS's ``np.dot``, which the serial loops (one block, N < 2 *
-  BLOCK_ROWS) keep.
+* Dot products are summed row by row inside a block (FIRE's fused passes
+  keep one running sum per component), then block by block in block order:
+  the same sum for any thread count, though not the same rounding as BLAS's
+  ``np.dot``, which the serial loops (one block, N < 2 * BLOCK_ROWS) keep.
+
+FIRE's step goes in three passes (:func:`force_sums`, :func:`kick`,
+:func:`mix_move`), each the single updates' arithmetic fused: at N = 1e5 the
+step went 66-70 -> 63 ns per bubble on one thread (interleaved A/B).
 """
 
 from __future__ import annotations
@@ -79,30 +83,156 @@ def capped_step(vel, i, dt, maxstep):
     return sx, sy, sz
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def move_blocks(pos, vel, dt, maxstep, radii, ref_pos, ref_rad, nblocks):
-    """pos <- pos + capped dt v; returns the Verlet-list excursion of the new positions.
+@njit(cache=True, nogil=True, inline="always")
+def _force_sums_rows(f, v, r0, r1, out):
+    """Rows r0 .. r1-1 into ``out = [max |f_i|^2, f . v, f . f, v . v]``."""
+    m = 0.0
+    px = py = pz = 0.0
+    fx2 = fy2 = fz2 = 0.0
+    vx2 = vy2 = vz2 = 0.0
+    for i in range(r0, r1):
+        fx, fy, fz = f[i, 0], f[i, 1], f[i, 2]
+        vx, vy, vz = v[i, 0], v[i, 1], v[i, 2]
+        m = max(m, fx * fx + fy * fy + fz * fz)
+        px += fx * vx
+        py += fy * vy
+        pz += fz * vz
+        fx2 += fx * fx
+        fy2 += fy * fy
+        fz2 += fz * fz
+        vx2 += vx * vx
+        vy2 += vy * vy
+        vz2 += vz * vz
+    out[0] = m
+    out[1] = (px + py) + pz
+    out[2] = (fx2 + fy2) + fz2
+    out[3] = (vx2 + vy2) + vz2
 
-    The excursion is :func:`ase_foam.neighbors.max_pair_excursion`'s (the sum
-    of the two largest |r_i - r_i^ref| + a_i - a_i^ref, inf for a NaN state), exactly.
-    """
+
+@njit(cache=True, nogil=True, parallel=True)
+def _force_sums_blocks(f, v, nblocks, out):
+    bounds = _block_bounds(f.shape[0], nblocks)
+    per = np.empty((nblocks, 4))
+    for k in prange(nblocks):
+        _force_sums_rows(f, v, bounds[k], bounds[k + 1], per[k])
+    _merge_sums(per, out)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _merge_sums(per, out):
+    """Blocks' rows of (max, sums...) into ``out``: the maxima exactly, the sums in block order."""
+    out[0] = per[0, 0]
+    for c in range(1, per.shape[1]):
+        out[c] = per[0, c]
+    for k in range(1, per.shape[0]):
+        out[0] = max(out[0], per[k, 0])
+        for c in range(1, per.shape[1]):
+            out[c] += per[k, c]
+
+
+@njit(cache=True, nogil=True)
+def force_sums(f, v, nblocks, out):
+    """``out = [max_i |f_i|^2, f . v, f . f, v . v]``: in blocks one pass (the same for any thread count);
+    in one block the largest force, then BLAS's dot products, whose rounding the serial loops and ASE-style
+    FIRE in numpy share (the optimiser amplifies a difference of one ulp to 1e-3 in a few hundred steps)."""
+    if nblocks > 1:
+        _force_sums_blocks(f, v, nblocks, out)
+        return
+    m = 0.0
+    for i in range(f.shape[0]):
+        m = max(m, f[i, 0] ** 2 + f[i, 1] ** 2 + f[i, 2] ** 2)
+    fl = f.reshape(-1)
+    vl = v.reshape(-1)
+    out[0] = m
+    out[1] = np.dot(fl, vl)
+    out[2] = np.dot(fl, fl)
+    out[3] = np.dot(vl, vl)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _kick_rows(v, f, dt, r0, r1):
+    """v <- v + dt f over rows r0 .. r1-1; returns the new v . v (one chain per component)."""
+    sx = sy = sz = 0.0
+    for i in range(r0, r1):
+        vx = v[i, 0] + dt * f[i, 0]
+        vy = v[i, 1] + dt * f[i, 1]
+        vz = v[i, 2] + dt * f[i, 2]
+        v[i, 0] = vx
+        v[i, 1] = vy
+        v[i, 2] = vz
+        sx += vx * vx
+        sy += vy * vy
+        sz += vz * vz
+    return (sx + sy) + sz
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _kick_blocks(v, f, dt, nblocks):
+    bounds = _block_bounds(v.shape[0], nblocks)
+    part = np.zeros(nblocks)
+    for k in prange(nblocks):
+        part[k] = _kick_rows(v, f, dt, bounds[k], bounds[k + 1])
+    total = 0.0
+    for k in range(nblocks):
+        total += part[k]
+    return total
+
+
+@njit(cache=True, nogil=True)
+def kick(v, f, dt, nblocks):
+    """v <- v + dt f; returns |v|^2 after it, in the same pass in blocks (in one block BLAS's, as force_sums)."""
+    if nblocks > 1:
+        return _kick_blocks(v, f, dt, nblocks)
+    vl = v.reshape(-1)
+    fl = f.reshape(-1)
+    for k in range(vl.shape[0]):
+        vl[k] = vl[k] + dt * fl[k]
+    return np.dot(vl, vl)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _mix_move_rows(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, r0, r1, mix, per):
+    """v <- a v + b f (with ``mix``), then v <- v + kick_dt f, then pos <- pos + the capped dt v, rows r0 .. r1-1."""
+    t1 = -np.inf
+    t2 = -np.inf
+    nan = False
+    kicked = kick_dt != 0.0
+    for i in range(r0, r1):
+        for d in range(3):
+            x = a * v[i, d] + b * f[i, d] if mix else v[i, d]
+            v[i, d] = x + kick_dt * f[i, d] if kicked else x
+        sx, sy, sz = capped_step(v, i, dt, maxstep)
+        pos[i, 0] += sx
+        pos[i, 1] += sy
+        pos[i, 2] += sz
+        e = excursion_term(pos, ref_pos, radii, ref_rad, i)
+        if e != e:
+            nan = True
+        else:
+            t1, t2 = top_two(t1, t2, e)
+    per[0] = t1
+    per[1] = t2
+    per[2] = nan
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _mix_move_blocks(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, nblocks, mix):
     bounds = _block_bounds(pos.shape[0], nblocks)
     per = np.empty((nblocks, 3))
     for k in prange(nblocks):
-        t1 = -np.inf
-        t2 = -np.inf
-        nan = False
-        for i in range(bounds[k], bounds[k + 1]):  # the move and the excursion in one sweep of the block
-            sx, sy, sz = capped_step(vel, i, dt, maxstep)
-            pos[i, 0] += sx
-            pos[i, 1] += sy
-            pos[i, 2] += sz
-            v = excursion_term(pos, ref_pos, radii, ref_rad, i)
-            if v != v:
-                nan = True
-            else:
-                t1, t2 = top_two(t1, t2, v)
-        per[k, 0] = t1
-        per[k, 1] = t2
-        per[k, 2] = nan
+        _mix_move_rows(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, bounds[k], bounds[k + 1],
+                       mix, per[k])  # fmt: skip
     return merge_excursions(per)
+
+
+@njit(cache=True, nogil=True)
+def mix_move(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, nblocks, mix):
+    """FIRE's velocity mixing (v <- a v + b f, with ``mix``), a kick (v <- v + kick_dt f) and the capped move
+    pos <- pos + dt v in one pass; returns the Verlet-list excursion of the new positions
+    (:func:`ase_foam.neighbors.max_pair_excursion`'s, exactly: its maxima merge exactly).
+    Each is the single update's arithmetic, element by element (``kick_dt = 0``: no kick)."""
+    if nblocks > 1:
+        return _mix_move_blocks(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, nblocks, mix)
+    per = np.empty(3)
+    _mix_move_rows(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, 0, pos.shape[0], mix, per)
+    return merge_excursions(per.reshape(1, 3))

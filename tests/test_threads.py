@@ -109,8 +109,7 @@ def test_threads_are_validated():
 
 def test_blocked_vector_updates_match_numpy():
     """FIRE's blocked updates (ase_foam.vectors) against numpy: exact where element-wise or maxima, round-off for sums."""
-    from ase_foam.neighbors import max_pair_excursion
-    from ase_foam.vectors import axpby_blocks, dot_blocks, max_norm_blocks, move_blocks
+    from ase_foam.vectors import axpby_blocks, dot_blocks, max_norm_blocks
 
     rng = np.random.default_rng(4)
     n = N_BLOCKED
@@ -121,18 +120,48 @@ def test_blocked_vector_updates_match_numpy():
         y = a.copy()
         axpby_blocks(y, 0.7, 0.3, b, nblocks)
         assert np.array_equal(y, 0.7 * a + 0.3 * b)
-    pos, vel = rng.uniform(0, 30, (n, 3)), rng.standard_normal((n, 3))
+
+
+def test_fires_fused_passes_match_numpy_in_one_block_and_in_blocks():
+    """force_sums, kick and mix_move (FIRE's step in three passes) against numpy, one block and blocks: maxima,
+    element-wise updates and the excursion exact, sums to round-off (in one block BLAS's own, exactly)."""
+    from ase_foam.neighbors import max_pair_excursion
+    from ase_foam.vectors import force_sums, kick, mix_move
+
+    rng = np.random.default_rng(5)
+    n = N_BLOCKED
+    f, v = rng.standard_normal((n, 3)), rng.standard_normal((n, 3))
+    pos = rng.uniform(0, 30, (n, 3))
     radii = rng.uniform(0.8, 1.2, n)
-    ref = pos.copy()
-    for maxstep in (0.0, 0.05):
-        moved = pos.copy()
-        excursion = move_blocks(moved, vel, 0.02, maxstep, radii, ref, radii, 4)
-        step = 0.02 * vel
-        if maxstep > 0:
-            d = np.linalg.norm(step, axis=1, keepdims=True)
-            step = np.where(d > maxstep, step * (maxstep / d), step)
-        assert np.allclose(moved, pos + step, rtol=0, atol=1e-15)
-        assert excursion == max_pair_excursion(moved, radii, ref, radii)
+    for nblocks in (1, 4):
+        out = np.empty(4)
+        force_sums(f, v, nblocks, out)
+        want = [
+            np.max(np.sum(f**2, axis=1)),
+            np.dot(f.ravel(), v.ravel()),
+            f.ravel() @ f.ravel(),
+            v.ravel() @ v.ravel(),
+        ]
+        assert out[0] == want[0]
+        assert out[1:] == pytest.approx(want[1:], rel=1e-12)
+        if nblocks == 1:
+            assert np.array_equal(out[1:], want[1:])
+        w = v.copy()
+        vv = kick(w, f, 0.3, nblocks)
+        assert np.array_equal(w, v + 0.3 * f) and vv == pytest.approx(float(np.sum(w * w)), rel=1e-12)
+        for mix, kick_dt, maxstep in ((True, 0.0, 0.0), (False, 0.02, 0.0), (True, 0.02, 0.05)):
+            w, moved = v.copy(), pos.copy()
+            excursion = mix_move(moved, w, f, 0.9, 0.4, kick_dt, 0.02, maxstep, radii, pos, radii, nblocks, mix)
+            vel = 0.9 * v + 0.4 * f if mix else v.copy()
+            if kick_dt:
+                vel = vel + kick_dt * f
+            assert np.array_equal(w, vel)
+            step = 0.02 * vel
+            if maxstep > 0:
+                d = np.linalg.norm(step, axis=1, keepdims=True)
+                step = np.where(d > maxstep, step * (maxstep / d), step)
+            assert np.allclose(moved, pos + step, rtol=0, atol=1e-15)
+            assert excursion == max_pair_excursion(moved, radii, pos, radii)
 
 
 def test_blocked_fire_follows_the_generic_numpy_path(big_foam):
