@@ -677,8 +677,9 @@ def moved_segment(new, snap, r_new, r_old, z_new, z_old, k0, k1, acc):
 
     ``acc = [step, size, others]`` (int64) carries the running maxima of
     :func:`_copy_flat` and the radii or numbers check. Not inlined: compiled
-    on its own its loops vectorise, and inlined into the force loop they did
-    not (0.6 against ~3 ns per bubble, measured at N = 1e4).
+    on its own its loops vectorise (checked in the assembly); inlined into the
+    force loop, with signed indices then, they did not, and the pass cost ~5
+    ns per bubble there against ~1 ns on its own (measured at N = 1e4).
     """
     acc[0], acc[1] = _copy_flat(new, snap, k0, k1, acc[0], acc[1])
     acc[2] = _others_changed(r_new, r_old, z_new, z_old, k0, k1, acc[2])

@@ -713,7 +713,7 @@ def peers_section(lines):
         "contract asks for (0.7 us); at N = 1e5 the pass's own traffic and the copy (1.7 ns per bubble). "
         "Measured and not adopted: the call's arrays in a numba StructRef (passing one costs ~0.66 us, against "
         "~65 ns per array: ~0.4 us of the 1.4 saved); the kernel's prefetch from N = 5e4 on: no change at 1e5 "
-        "through ASE; the pass inlined into the kernel's chunk loop (its loops then did not vectorise) or made "
+        "through ASE; the pass inlined into the kernel's chunk loop (with signed indices its loops then did not vectorise) or made "
         "from an outer loop of row segments (the plain kernel, which FIRE and the dynamics call, cost 1-3% more).",
         "* **4 (input order):** scattered input (consecutive bubbles more than 8 mean radii apart, N >= 32768) is "
         "computed in Z-order and answered in the user's order; the permutation costs a gather of the positions "
