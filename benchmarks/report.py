@@ -740,9 +740,14 @@ def peers_section(lines):
         "get_forces 1.30-1.86x, FIRE 1.21-1.88x and the Euler step 1.31-1.54x. At 52d5e47 (the same code "
         "for the kernels, FIRE and the Euler step), on a quieter host, two runs gave the kernel 1.55x and "
         "1.89x, get_forces 1.80x and 1.91x, FIRE 1.80x and 1.77x, the Euler step 1.72x and 1.81x. At "
-        "f459670 (FIRE's fused passes; the calculator's kernel that makes the pass) two runs on a busy host "
-        "gave the kernel 1.63x and 1.45x, get_forces 1.76x and 1.76x, FIRE 1.57x and 1.63x, the Euler step "
-        "1.65x and 1.67x; shown above is the first, whose unchanged kernel scaled better.",
+        "f459670 (FIRE's fused passes; the calculator's kernel that makes the pass) three runs on a busy host "
+        "gave the kernel 1.63x, 1.45x and 1.87x, get_forces 1.76x, 1.76x and 1.59x, FIRE 1.57x, 1.63x and "
+        "1.66x, the Euler step 1.65x, 1.67x and 1.79x; shown above is the third, whose unchanged kernel scaled "
+        "best. FIRE's time on 2 threads did not change (37-39 ns per bubble in these runs; 36.4-38.8 against "
+        "37.7-41.5 in an interleaved A/B): its ratio fell as its one-thread time did (66 -> 61 ns). What FIRE "
+        "adds to the kernel, its vector passes and rebuilds, goes only 13.6 -> 11.5 ns per bubble on 2 threads: "
+        "the passes stream ~28 MB a step at N = 1e5 (counting the arrays each reads and writes) through the "
+        "shared L3.",
         step_parts_text(),
         "",
         "",
