@@ -430,6 +430,12 @@ def energy_forces(pos, radii, H, Hinv, ortho, offsets, partners, eps, forces, st
     return energy
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _list_and_state_stand(res, r_buffer):
+    """From the pass's report: positions finite, radii and numbers unchanged, and the list valid (no rebuild)."""
+    return not (res[1] != 0.0 or res[6] != 0.0 or (res[5] != 0.0 and res[4] > r_buffer))
+
+
 @njit(cache=True, nogil=True)
 def moved_energy_forces(
     new, snap, work, order, radii, ref_pos, ref_rad, dim, r_new, r_old, z_new, z_old, excursion, r_buffer, z_tol,
@@ -468,10 +474,10 @@ def moved_energy_forces(
         )  # fmt: skip
         store_moved(res, acc[:, 0].max(), acc[:, 1].max(), np.inf, -np.inf, acc[:, 2].max())
         excursion_decision(res, excursion, r_buffer, snap, radii, ref_pos, ref_rad)
-        return energy, not (res[1] != 0.0 or res[6] != 0.0 or (res[5] != 0.0 and res[4] > r_buffer))
+        return energy, _list_and_state_stand(res, r_buffer)
     moved_positions(new, snap, work, order, radii, ref_pos, ref_rad, dim, r_new, r_old, z_new, z_old, excursion,
                     r_buffer, res)  # fmt: skip
-    if res[0] == 0.0 or res[1] != 0.0 or res[6] != 0.0 or (res[5] != 0.0 and res[4] > r_buffer):
+    if res[0] == 0.0 or not _list_and_state_stand(res, r_buffer):
         return 0.0, False
     if dim == 2 and res[3] - res[2] > z_tol:
         return 0.0, False
