@@ -61,7 +61,7 @@ from .calculator import BubbleCalculator, raise_if_coincident
 from .geometry import check_minimum_image
 from .neighbors import max_image_contacts, n_blocks, rebuild
 from .threads import using_threads
-from .vectors import axpby_blocks, dot_blocks, force_sums, kick, max_norm_blocks, mix_move
+from .vectors import axpby_blocks, dot_blocks, force_sums, kick, max_norm2_rows, max_norm_blocks, mix_move
 
 # stop codes of the numba loop
 RUNNING, CONVERGED, UNJAMMED, STALLED, NONFINITE, COINCIDENT, MULTIPLE = 0, 1, 2, 3, 4, 5, 6
@@ -99,12 +99,7 @@ def _max_force(forces, nblocks):
     """max_i |F_i| (exact in any blocking: the blocks' maxima merge exactly)."""
     if nblocks > 1:
         return max_norm_blocks(forces, nblocks)
-    fmax2 = 0.0
-    for i in range(forces.shape[0]):
-        f2 = forces[i, 0] ** 2 + forces[i, 1] ** 2 + forces[i, 2] ** 2
-        if f2 > fmax2:
-            fmax2 = f2
-    return math.sqrt(fmax2)
+    return math.sqrt(max_norm2_rows(forces, 0, forces.shape[0]))
 
 
 @njit(cache=True, nogil=True, inline="always")

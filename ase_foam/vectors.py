@@ -51,11 +51,17 @@ def max_norm_blocks(a, nblocks):
     bounds = _block_bounds(a.shape[0], nblocks)
     part = np.zeros(nblocks)
     for k in prange(nblocks):
-        m = 0.0
-        for i in range(bounds[k], bounds[k + 1]):
-            m = max(m, a[i, 0] ** 2 + a[i, 1] ** 2 + a[i, 2] ** 2)
-        part[k] = m
+        part[k] = max_norm2_rows(a, bounds[k], bounds[k + 1])
     return math.sqrt(part.max())
+
+
+@njit(cache=True, nogil=True, inline="always")
+def max_norm2_rows(a, r0, r1):
+    """max |a_i|^2 over rows r0 .. r1-1 (0 for none)."""
+    m = 0.0
+    for i in range(r0, r1):
+        m = max(m, a[i, 0] ** 2 + a[i, 1] ** 2 + a[i, 2] ** 2)
+    return m
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -138,12 +144,9 @@ def force_sums(f, v, nblocks, out):
     if nblocks > 1:
         _force_sums_blocks(f, v, nblocks, out)
         return
-    m = 0.0
-    for i in range(f.shape[0]):
-        m = max(m, f[i, 0] ** 2 + f[i, 1] ** 2 + f[i, 2] ** 2)
     fl = f.reshape(-1)
     vl = v.reshape(-1)
-    out[0] = m
+    out[0] = max_norm2_rows(f, 0, f.shape[0])
     out[1] = np.dot(fl, vl)
     out[2] = np.dot(fl, fl)
     out[3] = np.dot(vl, vl)
