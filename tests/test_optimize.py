@@ -41,7 +41,8 @@ def test_fire2_energy_rises_only_on_detected_uphill_steps():
     flagged = np.diff(uphill) > 0  # flagged[k]: the step taken from state k saw P <= 0
     rises = np.flatnonzero(energies[1:] > energies[:-1] * (1 + 1e-13))
     assert len(rises) > 0  # FIRE does overshoot ...
-    for k in rises:
+    # ... but the run's last step has no next step whose power check could catch its overshoot
+    for k in rises[rises + 1 < len(flagged)]:
         # a rise is either an overshoot, caught by the next step's power check,
         # or that restart step itself (half step back, then a step from rest)
         caught = k + 1 < len(flagged) and flagged[k + 1]
