@@ -504,7 +504,19 @@ def main() -> None:
     parser.add_argument(
         "--threads-only", action="store_true", help="only goal 5 (1 vs 2 threads at the largest size) into peers.json"
     )
+    parser.add_argument("--million-only", action="store_true", help="only goal 6 (--million) into peers.json")
     args = parser.parse_args()
+    if args.million_only:
+        import json
+
+        from common import RESULTS
+
+        payload = json.loads((RESULTS / "peers.json").read_text())
+        payload["million"] = million()
+        payload["million_commit"] = machine().get("commit")
+        print(f"  N = 1e6 Euler step (ripening on): {payload['million']}", flush=True)
+        write_json("peers.json", payload)
+        return
     if args.threads_only:
         import json
 

@@ -551,8 +551,11 @@ def peers_section(lines):
         "States: relaxed 3D foams (phi = 0.75, Weibull radii), the same positions, radii, box and absolute "
         f"Verlet skin ({d['skin']} <a>) for every code. Cells: ns per bubble per energy + forces call with the "
         "list reused (for the Euler rows: per bubble-step), and in brackets the time relative to ase_foam's "
-        "kernel in the same rounds (> 1: slower than ours). The N = 1e5 state is relaxed to max |F| = 1e-3 "
-        "only (a full relaxation costs more than the benchmark)."
+        "kernel in the same rounds (> 1: slower than ours). The states are relaxed by FIRE + CG "
+        "towards max |F| = 1e-5 within 50,000 steps (FIRE to 1e-3 at N = 1e5: a full relaxation costs more "
+        "than the benchmark); the run's states, made afresh on its machine, stopped at max |F| = 1e-4 (N = "
+        "1e3), 8e-4 (1e4) and 1e-3 (1e5), with the same list sizes as earlier runs' states (4.36-4.38 "
+        "entries per bubble)."
         + (
             f" {d.get('euler_rows', 'The Euler rows')} (and N = 1e6): `python {d['euler_command'].strip()}` at "
             f"commit {d.get('euler_commit', '?')}."
@@ -674,7 +677,18 @@ def peers_section(lines):
         "forces) and the buffer pairs (about a third of the listed pairs) evaluated for nothing. Measured and "
         "not adopted: a full list (both directions, no scatter to the partner): 1.3-1.5x slower, as the "
         "arithmetic and the gathers double; owners stored in the list (4 bytes per entry) instead of the "
-        "marks: the same speed; the box's kind as a constant in each inlined copy: within noise.",
+        "marks: the same speed; the box's kind as a constant in each inlined copy: within noise. Measured "
+        "at 1a379d4 (same states, one thread) and not adopted: the owners' sums flushed "
+        "without a branch (a select of the target row, the partner's where no row ends) 31 -> 38 ns per "
+        "bubble at N = 1e3, and the gather's owners from the marks below N = 1e4, 31 -> 33.7; the gather "
+        "made inside the vectorised pass (LLVM's gathers) 32 -> 49; a sub-list of the Verlet list holding "
+        "only the pairs within 0.1 <a> of contact, bit-identical (a pair out of contact adds +0.0): the "
+        "loop 15% faster at N = 1e3-1e4, but the list's filtering costs more than a call of the loop (25-40 "
+        "ns per bubble), more than it saves in a dynamics that rebuilds it every ~15 steps. Where the time "
+        "goes at N = 1e3 (the loop with its later passes cut off): the gather ~14 ns per bubble, the "
+        "arithmetic ~7, the scatter ~10.5 (the partners' part ~7); at N = 1e5 in one block 19.6, 5-7 and "
+        "13-15. The four blocks that make results independent of the thread count cost ~2-4 ns per bubble "
+        "on one thread at N = 1e5 (the spill and its serial join, 40-42 against 44-46 ns).",
         "* **2 (the ripening step):** most of the step is the flux kernel, which costs ~8 ns per bubble more "
         "than the force kernel (the contact area, the radii and 1/a gathers, in the same gather loop as the "
         "separations, and the flux scatter). The pass over the bubbles costs ~9 ns with ripening. It computes "
@@ -724,10 +738,13 @@ def peers_section(lines):
         "order as it is (the builders hand over Z-ordered foams). The kernel that makes the pass as it goes "
         "(goal 3) does not serve scattered 3D input: its kernel reads the sorted rows, which the gather must "
         "fill first (a partner may be any row, through the periodic wrap of the Z-order), so at N = 1e5 the "
-        "ratio grew as the Z-ordered call got faster (its own time is unchanged).",
+        "ratio grew as the Z-ordered call got faster (its own time is unchanged). Measured and not adopted "
+        "(at 1a379d4): comparing the user's rows with a copy in their own order (one flat, vectorised pass) "
+        "and scattering them to the sorted rows by the inverse order, instead of the gather: 5.8 against "
+        "5.3 ns per bubble at N = 1e5 for a random order, measured alone (8.7 against 10.5 at N = 1e6).",
         "* **5 (threads):** the kernels, the list build's search, the calculator's positions pass, FIRE's "
-        "three fused passes (the largest force and the dot products; the kick and |v|; the mixing, the move "
-        "and the list's excursion) and the Euler step's "
+        "two fused passes (the largest force and the dot products; the kick, the mixing, the move and the "
+        "list's excursion) and the Euler step's "
         "pass over the bubbles, and its removal step's radius pass, all run in the same row blocks. What stays "
         "serial: the kernels' join of the forces spilled across blocks (7% of the pairs at N = 1e5), the list "
         "build's binning and its transpose for the removals (once per build), and in a step where bubbles "
@@ -747,7 +764,12 @@ def peers_section(lines):
         "37.7-41.5 in an interleaved A/B): its ratio fell as its one-thread time did (66 -> 61 ns). What FIRE "
         "adds to the kernel, its vector passes and rebuilds, goes only 13.6 -> 11.5 ns per bubble on 2 threads: "
         "the passes stream ~28 MB a step at N = 1e5 (counting the arrays each reads and writes) through the "
-        "shared L3.",
+        "shared L3. At 1a379d4 FIRE 2.0's step lost a pass: the norm of the kicked velocity, |v + dt F|, comes "
+        "from the first pass's sums, (v.v + 2 dt F.v) + dt^2 F.F, in which no term cancels where FIRE 2.0 "
+        "uses it (F.v > 0, or v = 0 after an uphill step), and the kick is made in the move's pass, before the "
+        "mixing (~7 MB a step less at N = 1e5). Interleaved A/B: one thread 59.3 -> 57.2 ns per bubble at N = "
+        "1e5 and 48.8 -> 47.4 at 1e4; 2 threads 33.9 -> 32.6 at 1e5. The run shown above, on a quiet host, "
+        "is the first in which all four paths pass 1.7x.",
         step_parts_text(),
         "",
         "",
