@@ -647,7 +647,7 @@ def peers_section(lines):
         + (
             f"{big['ns_per_bubble_step_large']:.0f} against {big['ns_per_bubble_step_small']:.0f} ns "
             f"({big['ratio']:.2f}x, one thread, a fresh relaxed foam whose rattlers vanish every step), peak "
-            f"{big['peak_rss_mb']:.0f} MB (`--million` at commit {d.get('million_commit', m.get('commit', '?'))}) | "
+            f"{big['peak_rss_mb']:.0f} MB (`--million` or `--million-only` at commit {d.get('million_commit', m.get('commit', '?'))}) | "
             f"{yes(big['ratio'] <= 1.5 and big['peak_rss_mb'] < 2048)} |"
             if big
             else "not measured (`--million`) | |"
