@@ -62,6 +62,13 @@ MINIMIZERS = ("fire", "fire+cg")
 # line-search model alone (energy differences ~ F^2 / lambda fall below it).
 _ENERGY_RTOL = 1e-13
 
+# CG iterations without a new lowest max |F_i| after which CG stops as stalled (and minimize hands back to
+# FIRE). Accepting the last steps within round-off can leave CG wandering at the round-off floor: seen on a
+# weakly jammed 2D foam (U / N ~ 1e-8) whose max |F_i| sat at 1.07e-10 for 2e5 iterations against fmax =
+# 1e-10, where FIRE converged from the same state in ~300 steps. Converging runs set a new lowest max |F_i|
+# every few iterations (CG takes ~100-700 iterations from 1e-5 to 1e-10).
+CG_PATIENCE = 1000
+
 
 @njit(cache=True, nogil=True)
 def _dot(a, b):
@@ -134,7 +141,10 @@ def cg_steps(
     ``forces`` and ``state[0]`` hold the gradient and value of that objective
     at ``pos`` on entry and on exit; ``direction`` carries the search
     direction between calls and ``state[1] != 0`` asks for a restart along
-    the force. ``trial``, ``f_trial`` and ``hd`` are (N, 3) work arrays;
+    the force; ``state[2]`` and ``state[3]`` carry the lowest max |F_i| so
+    far and the iterations since it (inf and 0 on a first call): after
+    :data:`CG_PATIENCE` iterations without a new lowest the loop stops as
+    STALLED. ``trial``, ``f_trial`` and ``hd`` are (N, 3) work arrays;
     ``minv`` (N, 3, 3) holds the inverse preconditioner blocks.
     """
     n = pos.shape[0]
@@ -149,9 +159,18 @@ def cg_steps(
     tl = trial.reshape(-1)
     ftl = f_trial.reshape(-1)
     pl = pos.reshape(-1)
+    best = state[2]
+    since_best = state[3]
     while True:
-        if _max_force(forces, n_blocks(n)) < fmax:
+        f_max = _max_force(forces, n_blocks(n))
+        if f_max < fmax:
             stop = CONVERGED
+            break
+        if f_max < best:
+            best = f_max
+            since_best = 0.0
+        elif since_best >= CG_PATIENCE:  # no progress: wandering at the round-off floor, or a plateau
+            stop = STALLED
             break
         if n > 0 and energy / n < energy_floor:
             stop = UNJAMMED
@@ -229,11 +248,14 @@ def cg_steps(
         for k in range(3 * n):
             dl[k] = zl[k] + beta * dl[k]
         steps += 1
+        since_best += 1.0
         if half_height > 0.0 and max_image_contacts(pos, radii, H, Hinv, ortho, dim, half_height, top1) > 1:
             stop = MULTIPLE
             break
     state[0] = energy
     state[1] = 1.0 if restart else 0.0
+    state[2] = best
+    state[3] = since_best
     return steps, stop, energy, offsets, partners, builds
 
 
@@ -323,7 +345,7 @@ def proximal_relax(
     )
     raise_if_coincident(status, pos)
     value = float(energy) + _add_proximal(pos, ref, c, forces, box.dim)
-    state = np.array([value, 1.0])
+    state = np.array([value, 1.0, np.inf, 0.0])
     done, stop, _, _ = _run_cg(
         calc, st, pos, forces, np.zeros((n, 3)), jacobi_preconditioner(calc, st, c, atoms) if minv is None else minv,
         float(c), ref, state,
@@ -364,7 +386,8 @@ class CG(Optimizer):
     Notes
     -----
     After ``run``, ``stop_reason`` is "converged", "unjammed", "stalled" (no
-    descent step found, e.g. a flat saddle; hand over to FIRE) or "steps".
+    descent step found, e.g. a flat saddle, or no new lowest max |F_i| in
+    :data:`CG_PATIENCE` iterations; hand over to FIRE) or "steps".
     """
 
     def __init__(
@@ -465,7 +488,7 @@ class CG(Optimizer):
             if self.precondition
             else np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
         )
-        state = np.array([atoms.get_potential_energy(), restart])
+        state = np.array([atoms.get_potential_energy(), restart, np.inf, 0.0])  # see cg_steps
         status = np.full(2, -1, dtype=np.int64)
         if self.nsteps == 0:
             self.log(forces)

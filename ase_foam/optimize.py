@@ -61,7 +61,7 @@ from .calculator import BubbleCalculator, raise_if_coincident
 from .geometry import check_minimum_image
 from .neighbors import max_image_contacts, n_blocks, rebuild
 from .threads import using_threads
-from .vectors import axpby_blocks, dot_blocks, force_sums, kicked_norm, max_norm2_rows, max_norm_blocks, mix_move
+from .vectors import axpby_blocks, dot_blocks, force_sums, kick, max_norm2_rows, max_norm_blocks, mix_move
 
 # stop codes of the numba loop
 RUNNING, CONVERGED, UNJAMMED, STALLED, NONFINITE, COINCIDENT, MULTIPLE = 0, 1, 2, 3, 4, 5, 6
@@ -195,7 +195,6 @@ def fire_steps(
         a = 1.0
         b = 0.0
         if variant2:
-            vv = sums[3]
             if P > 0.0:
                 istate[0] += 1
                 istate[1] = 0
@@ -215,8 +214,7 @@ def fire_steps(
                     alpha = alpha_start
                 _axpby(pos, 1.0, -0.5 * dt, vel, nb)  # half a step back, from rest
                 vel[:, :] = 0.0
-                vv = P = 0.0
-            vnorm = kicked_norm(vv, P, sums[2], dt)  # |v + dt F|, the kick itself made in the move's pass
+            vnorm = math.sqrt(kick(vel, forces, dt, nb))  # v <- v + dt F, and |v| after it
             if fnorm > 0.0:
                 mix = True
                 a = 1.0 - alpha
@@ -236,10 +234,10 @@ def fire_steps(
                 alpha = alpha_start
                 dt *= f_dec
                 istate[0] = 0
-        # the kick (FIRE 2.0's before the mixing, the original FIRE's after it), the mixing, the move, optionally
-        # capping each bubble's displacement, and the list's excursion, in one pass; the list rebuilt where that
-        # passes the buffer
-        excursion = mix_move(pos, vel, forces, a, b, dt, dt, maxstep, radii, ref_pos, ref_rad, nb, mix, variant2)
+        # the mixing, (original FIRE) the kick, the move, optionally capping each bubble's displacement, and
+        # the list's excursion, in one pass; the list rebuilt where that passes the buffer
+        kick_dt = 0.0 if variant2 else dt
+        excursion = mix_move(pos, vel, forces, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, nb, mix)
         rebuilt = excursion > r_buffer[0]
         if rebuilt:
             offsets, partners, _ = rebuild(
@@ -520,9 +518,8 @@ class FIRE(Optimizer):
                     self.alpha = p["alpha_start"]
                 x = x - 0.5 * self.dt * v
                 v[:] = 0.0
-                P = 0.0
-            vnorm = kicked_norm(float(np.dot(v, v)), P, float(np.dot(f, f)), self.dt)  # as the fast path's
             v += self.dt * f
+            vnorm = math.sqrt(np.dot(v, v))
             fnorm = math.sqrt(np.dot(f, f))
             if fnorm > 0.0:
                 v[:] = (1.0 - self.alpha) * v + (self.alpha * vnorm / fnorm) * f

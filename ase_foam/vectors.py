@@ -12,12 +12,9 @@ dot products that steer it) run in the same blocks here, one thread each.
   the same sum for any thread count, though not the same rounding as BLAS's
   ``np.dot``, which the serial loops (one block, N < 2 * BLOCK_ROWS) keep.
 
-FIRE's step goes in two passes (:func:`force_sums`, :func:`mix_move`), each
-the single updates' arithmetic fused. FIRE 2.0 mixes with the norm of the
-kicked velocity, |v + dt F|, which it takes from the first pass's sums,
-(v.v + 2 dt F.v) + dt^2 F.F, instead of a pass that kicks and sums: where it
-is used, F.v > 0 or v = 0, so no term cancels and the norm is exact to a few
-ulps.
+FIRE's step goes in three passes (:func:`force_sums`, :func:`kick`,
+:func:`mix_move`), each the single updates' arithmetic fused: at N = 1e5 the
+step went 66-70 -> 63 ns per bubble on one thread (interleaved A/B).
 """
 
 from __future__ import annotations
@@ -155,29 +152,58 @@ def force_sums(f, v, nblocks, out):
     out[3] = np.dot(vl, vl)
 
 
-@njit(cache=True, nogil=True)
-def kicked_norm(vv, fv, ff, dt):
-    """|v + dt f| from v . v, f . v and f . f, without the kicked velocity (FIRE 2.0's mixing norm).
+@njit(cache=True, nogil=True, inline="always")
+def _kick_rows(v, f, dt, r0, r1):
+    """v <- v + dt f over rows r0 .. r1-1; returns the new v . v (one chain per component)."""
+    sx = sy = sz = 0.0
+    for i in range(r0, r1):
+        vx = v[i, 0] + dt * f[i, 0]
+        vy = v[i, 1] + dt * f[i, 1]
+        vz = v[i, 2] + dt * f[i, 2]
+        v[i, 0] = vx
+        v[i, 1] = vy
+        v[i, 2] = vz
+        sx += vx * vx
+        sy += vy * vy
+        sz += vz * vz
+    return (sx + sy) + sz
 
-    Exact to a few ulps where FIRE 2.0 uses it: there f . v > 0, or v = 0,
-    so the three terms are >= 0 and none cancels.
-    """
-    return math.sqrt((vv + 2.0 * dt * fv) + dt * dt * ff)
+
+@njit(cache=True, nogil=True, parallel=True)
+def _kick_blocks(v, f, dt, nblocks):
+    bounds = _block_bounds(v.shape[0], nblocks)
+    part = np.zeros(nblocks)
+    for k in prange(nblocks):
+        part[k] = _kick_rows(v, f, dt, bounds[k], bounds[k + 1])
+    total = 0.0
+    for k in range(nblocks):
+        total += part[k]
+    return total
+
+
+@njit(cache=True, nogil=True)
+def kick(v, f, dt, nblocks):
+    """v <- v + dt f; returns |v|^2 after it, in the same pass in blocks (in one block BLAS's, as force_sums)."""
+    if nblocks > 1:
+        return _kick_blocks(v, f, dt, nblocks)
+    vl = v.reshape(-1)
+    fl = f.reshape(-1)
+    for k in range(vl.shape[0]):
+        vl[k] = vl[k] + dt * fl[k]
+    return np.dot(vl, vl)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _mix_move_rows(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, r0, r1, mix, kick_first, per):
-    """The kick v <- v + kick_dt f (before the mixing with ``kick_first``, else after it), the mixing
-    v <- a v + b f (with ``mix``), then pos <- pos + the capped dt v, rows r0 .. r1-1."""
+def _mix_move_rows(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, r0, r1, mix, per):
+    """v <- a v + b f (with ``mix``), then v <- v + kick_dt f, then pos <- pos + the capped dt v, rows r0 .. r1-1."""
     t1 = -np.inf
     t2 = -np.inf
     nan = False
-    kick_after = kick_dt != 0.0 and not kick_first
+    kicked = kick_dt != 0.0
     for i in range(r0, r1):
         for d in range(3):
-            x = v[i, d] + kick_dt * f[i, d] if kick_first else v[i, d]
-            x = a * x + b * f[i, d] if mix else x
-            v[i, d] = x + kick_dt * f[i, d] if kick_after else x
+            x = a * v[i, d] + b * f[i, d] if mix else v[i, d]
+            v[i, d] = x + kick_dt * f[i, d] if kicked else x
         sx, sy, sz = capped_step(v, i, dt, maxstep)
         pos[i, 0] += sx
         pos[i, 1] += sy
@@ -193,26 +219,23 @@ def _mix_move_rows(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_ra
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _mix_move_blocks(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, nblocks, mix, kick_first):
+def _mix_move_blocks(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, nblocks, mix):
     bounds = _block_bounds(pos.shape[0], nblocks)
     per = np.empty((nblocks, 3))
     for k in prange(nblocks):
         _mix_move_rows(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, bounds[k], bounds[k + 1],
-                       mix, kick_first, per[k])  # fmt: skip
+                       mix, per[k])  # fmt: skip
     return merge_excursions(per)
 
 
 @njit(cache=True, nogil=True)
-def mix_move(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, nblocks, mix, kick_first=False):
-    """FIRE's kick (v <- v + kick_dt f: FIRE 2.0's before the mixing, ``kick_first``; the original FIRE's after
-    it), velocity mixing (v <- a v + b f, with ``mix``) and capped move pos <- pos + dt v in one pass; returns
-    the Verlet-list excursion of the new positions (:func:`ase_foam.neighbors.max_pair_excursion`'s, exactly:
-    its maxima merge exactly). Each is the single update's arithmetic, element by element (``kick_dt = 0``: no
-    kick), so a kick here gives the values of a separate pass v <- v + kick_dt f, bit for bit."""
+def mix_move(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, nblocks, mix):
+    """FIRE's velocity mixing (v <- a v + b f, with ``mix``), a kick (v <- v + kick_dt f) and the capped move
+    pos <- pos + dt v in one pass; returns the Verlet-list excursion of the new positions
+    (:func:`ase_foam.neighbors.max_pair_excursion`'s, exactly: its maxima merge exactly).
+    Each is the single update's arithmetic, element by element (``kick_dt = 0``: no kick)."""
     if nblocks > 1:
-        return _mix_move_blocks(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, nblocks, mix,
-                                kick_first)  # fmt: skip
+        return _mix_move_blocks(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, nblocks, mix)
     per = np.empty(3)
-    _mix_move_rows(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, 0, pos.shape[0], mix, kick_first,
-                   per)  # fmt: skip
+    _mix_move_rows(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, 0, pos.shape[0], mix, per)
     return merge_excursions(per.reshape(1, 3))

@@ -743,8 +743,8 @@ def peers_section(lines):
         "and scattering them to the sorted rows by the inverse order, instead of the gather: 5.8 against "
         "5.3 ns per bubble at N = 1e5 for a random order, measured alone (8.7 against 10.5 at N = 1e6).",
         "* **5 (threads):** the kernels, the list build's search, the calculator's positions pass, FIRE's "
-        "two fused passes (the largest force and the dot products; the kick, the mixing, the move and the "
-        "list's excursion) and the Euler step's "
+        "three fused passes (the largest force and the dot products; the kick and |v|; the mixing, the move "
+        "and the list's excursion) and the Euler step's "
         "pass over the bubbles, and its removal step's radius pass, all run in the same row blocks. What stays "
         "serial: the kernels' join of the forces spilled across blocks (7% of the pairs at N = 1e5), the list "
         "build's binning and its transpose for the removals (once per build), and in a step where bubbles "
@@ -764,12 +764,16 @@ def peers_section(lines):
         "37.7-41.5 in an interleaved A/B): its ratio fell as its one-thread time did (66 -> 61 ns). What FIRE "
         "adds to the kernel, its vector passes and rebuilds, goes only 13.6 -> 11.5 ns per bubble on 2 threads: "
         "the passes stream ~28 MB a step at N = 1e5 (counting the arrays each reads and writes) through the "
-        "shared L3. At 1a379d4 FIRE 2.0's step lost a pass: the norm of the kicked velocity, |v + dt F|, comes "
-        "from the first pass's sums, (v.v + 2 dt F.v) + dt^2 F.F, in which no term cancels where FIRE 2.0 "
-        "uses it (F.v > 0, or v = 0 after an uphill step), and the kick is made in the move's pass, before the "
-        "mixing (~7 MB a step less at N = 1e5). Interleaved A/B: one thread 59.3 -> 57.2 ns per bubble at N = "
-        "1e5 and 48.8 -> 47.4 at 1e4; 2 threads 33.9 -> 32.6 at 1e5. The run shown above, on a quiet host, "
-        "is the first in which all four paths pass 1.7x.",
+        "shared L3. Measured and reverted: FIRE 2.0's step in two passes (1a379d4), the norm of the kicked "
+        "velocity |v + dt F| taken from the first pass's sums, (v.v + 2 dt F.v) + dt^2 F.F (no term cancels "
+        "where FIRE 2.0 uses it: F.v > 0, or v = 0), and the kick made in the move's pass. It saved 3-4% of "
+        "the step (interleaved A/B: one thread 59.3 -> 57.2 ns per bubble at N = 1e5, 48.8 -> 47.4 at 1e4; 2 "
+        "threads 33.9 -> 32.6), but its round-off moved every FIRE-relaxed state, and four tests that depend "
+        "on the exact minimum reached failed (two shear tests' tolerances, the README's Euler step past its "
+        "stability limit on the new minimum, and a CG run that wandered at the round-off floor, which CG now "
+        "detects). At 1a379d4, on a quiet host, a run gave the kernel 1.84x, get_forces 1.92x, FIRE (two "
+        "passes) 1.87x and the Euler step 1.83x, the first run with all four above 1.7x; the run shown above "
+        "is of the code as it stands.",
         step_parts_text(),
         "",
         "",

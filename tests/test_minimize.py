@@ -199,3 +199,34 @@ def test_resolved_coordination_does_not_depend_on_the_minimiser(minimum3d):
     za, zb = a.calc.get_coordination(a, min_force=1e-9), b.calc.get_coordination(b, min_force=1e-9)
     assert abs(za.mean() - zb.mean()) < 0.02
     assert np.all(a.calc.get_coordination(a, min_force=1e-9) <= a.calc.get_coordination(a))
+
+
+def _cg_floor_state():
+    """A weakly jammed 2D foam (23 bubbles, U / N ~ 1e-8) as FIRE hands it to CG at max |F_i| < 1e-5, from a
+    quasistatic ripening run: CG from here used to sit at max |F_i| = 1.07e-10 for 2e5 iterations."""
+    import json
+    from pathlib import Path
+
+    from ase import Atoms
+
+    d = json.loads((Path(__file__).parent / "data" / "cg_round_off_floor_2d.json").read_text())
+    atoms = Atoms(f"X{len(d['radii'])}", positions=d["positions"], cell=d["cell"], pbc=d["pbc"])
+    atoms.arrays["radii"] = np.array(d["radii"])
+    atoms.calc = BubbleCalculator()
+    return atoms
+
+
+def test_cg_that_makes_no_progress_stops_as_stalled_and_fire_finishes():
+    from ase_foam.minimize import CG_PATIENCE
+
+    atoms = _cg_floor_state()
+    cg = CG(atoms)
+    assert not cg.run(fmax=1e-10, steps=20 * CG_PATIENCE)
+    assert cg.stop_reason == "stalled" and CG_PATIENCE < cg.nsteps < 5 * CG_PATIENCE
+    assert np.linalg.norm(atoms.get_forces(), axis=1).max() < 1e-9  # it wandered at the floor, it did not diverge
+    # the policy hands back to FIRE, which converges: a FIRE-grade minimum, found in a bounded number of steps
+    again = _cg_floor_state()
+    res = minimize(again, fmax=1e-10, switch_fmax=1e-5, steps=50_000)
+    assert res.converged and res.handed_back and res.cg_steps < 5 * CG_PATIENCE
+    f = brute_force(again.positions, again.arrays["radii"], again.cell.array, 2)["forces"]
+    assert np.linalg.norm(f, axis=1).max() < 1e-10

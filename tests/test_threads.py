@@ -123,16 +123,14 @@ def test_blocked_vector_updates_match_numpy():
 
 
 def test_fires_fused_passes_match_numpy_in_one_block_and_in_blocks():
-    """force_sums and mix_move (FIRE's step in two passes) against numpy, one block and blocks: maxima,
-    element-wise updates and the excursion exact, sums to round-off (in one block BLAS's own, exactly), and
-    FIRE 2.0's norm of the kicked velocity from the sums to a few ulps."""
+    """force_sums, kick and mix_move (FIRE's step in three passes) against numpy, one block and blocks: maxima,
+    element-wise updates and the excursion exact, sums to round-off (in one block BLAS's own, exactly)."""
     from ase_foam.neighbors import max_pair_excursion
-    from ase_foam.vectors import force_sums, kicked_norm, mix_move
+    from ase_foam.vectors import force_sums, kick, mix_move
 
     rng = np.random.default_rng(5)
     n = N_BLOCKED
     f, v = rng.standard_normal((n, 3)), rng.standard_normal((n, 3))
-    v += f  # f . v > 0, as where FIRE 2.0 mixes
     pos = rng.uniform(0, 30, (n, 3))
     radii = rng.uniform(0.8, 1.2, n)
     for nblocks in (1, 4):
@@ -148,25 +146,14 @@ def test_fires_fused_passes_match_numpy_in_one_block_and_in_blocks():
         assert out[1:] == pytest.approx(want[1:], rel=1e-12)
         if nblocks == 1:
             assert np.array_equal(out[1:], want[1:])
-        assert out[1] > 0
-        kicked = v + 0.3 * f
-        assert kicked_norm(out[3], out[1], out[2], 0.3) == pytest.approx(np.linalg.norm(kicked), rel=1e-14)
-        assert kicked_norm(0.0, 0.0, out[2], 0.3) == pytest.approx(np.linalg.norm(0.3 * f), rel=1e-14)
-        for mix, kick_dt, maxstep, kick_first in (
-            (True, 0.0, 0.0, False),
-            (False, 0.02, 0.0, False),
-            (True, 0.02, 0.05, False),
-            (True, 0.02, 0.0, True),
-            (False, 0.02, 0.05, True),
-        ):
+        w = v.copy()
+        vv = kick(w, f, 0.3, nblocks)
+        assert np.array_equal(w, v + 0.3 * f) and vv == pytest.approx(float(np.sum(w * w)), rel=1e-12)
+        for mix, kick_dt, maxstep in ((True, 0.0, 0.0), (False, 0.02, 0.0), (True, 0.02, 0.05)):
             w, moved = v.copy(), pos.copy()
-            excursion = mix_move(
-                moved, w, f, 0.9, 0.4, kick_dt, 0.02, maxstep, radii, pos, radii, nblocks, mix, kick_first
-            )
-            vel = v + kick_dt * f if kick_first else v.copy()  # FIRE 2.0 kicks, then mixes
-            if mix:
-                vel = 0.9 * vel + 0.4 * f
-            if kick_dt and not kick_first:  # the original FIRE mixes, then kicks
+            excursion = mix_move(moved, w, f, 0.9, 0.4, kick_dt, 0.02, maxstep, radii, pos, radii, nblocks, mix)
+            vel = 0.9 * v + 0.4 * f if mix else v.copy()
+            if kick_dt:
                 vel = vel + kick_dt * f
             assert np.array_equal(w, vel)
             step = 0.02 * vel
