@@ -772,8 +772,12 @@ def peers_section(lines):
         "on the exact minimum reached failed (two shear tests' tolerances, the README's Euler step past its "
         "stability limit on the new minimum, and a CG run that wandered at the round-off floor, which CG now "
         "detects). At 1a379d4, on a quiet host, a run gave the kernel 1.84x, get_forces 1.92x, FIRE (two "
-        "passes) 1.87x and the Euler step 1.83x, the first run with all four above 1.7x; the run shown above "
-        "is of the code as it stands.",
+        "passes) 1.87x and the Euler step 1.83x, the first run with all four above 1.7x. At fcae36b (the "
+        "same kernels, calculator and Euler step; FIRE's three passes again) four runs within 15 minutes, "
+        "on a host whose load came and went (one round's kernel took 74 ns on one thread, against 44-47), "
+        "gave the kernel 1.75x, 1.96x, 1.32x and 1.81x, get_forces 1.78x, 1.92x, 1.83x and 1.82x, FIRE "
+        "1.29x, 1.73x, 1.75x and 1.72x, the Euler step 1.61x, 1.84x, 1.71x and 1.58x; shown above is the "
+        "last.",
         step_parts_text(),
         "",
         "",
