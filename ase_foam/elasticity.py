@@ -302,7 +302,13 @@ def static_moduli(atoms: Atoms, shear_planes: bool = True, check_fmax: float | N
     )
 
 
-def dynamic_moduli(atoms: Atoms, omega: np.ndarray | float, xi: float, check_fmax: float | None = 1e-8) -> np.ndarray:
+def dynamic_moduli(
+    atoms: Atoms,
+    omega: np.ndarray | float,
+    xi: float,
+    check_fmax: float | None = 1e-8,
+    marginal_force: float = 1e-8,
+) -> np.ndarray:
     """Linear-response G*(omega) = G' + i G'' of the overdamped foam under simple shear (flow x, gradient y).
 
     Linearising ``xi (du/dt) = -H u - Xi gamma(t)`` (the drag on the velocity
@@ -319,12 +325,27 @@ def dynamic_moduli(atoms: Atoms, omega: np.ndarray | float, xi: float, check_fma
     shear run of :class:`~ase_foam.dynamics.RipeningDynamics` without
     ripening must measure.
 
+    A contact carrying less force than ``marginal_force`` is left out: at
+    zero force it is one-sided (it pushes, it cannot pull), so the first half
+    period that pulls opens it, and the dynamics follow the open contact.
+    Minimisers can leave a rattler just touching a neighbour: seen after FIRE
+    + CG to fmax = 1e-12, overlap 3e-13, whose stiffness had moved G'' 0.4%
+    from what the oscillatory run measured (without it the two agree to
+    0.06%).
+
     Parameters
     ----------
     omega : float or array
         Angular frequencies, > 0.
     xi : float
         Damping factor.
+    check_fmax : float or None
+        Refuse a state with max |F_i| above this (not a minimum); None skips
+        the check.
+    marginal_force : float
+        Contacts carrying less force than this (units eps / length) count as
+        open (default 1e-8, the force tolerance of the check; 0 keeps every
+        contact).
 
     Returns
     -------
@@ -340,7 +361,12 @@ def dynamic_moduli(atoms: Atoms, omega: np.ndarray | float, xi: float, check_fma
     if check_fmax is not None:
         check_relaxed(atoms, check_fmax)
     eps = float(atoms.calc.parameters["epsilon"])
+    if not (np.isfinite(marginal_force) and marginal_force >= 0):
+        raise ValueError(f"marginal_force={marginal_force!r}: must be finite and >= 0")
     i, j, rij, s, dim, volume = _contacts(atoms)
+    pair_force = eps * (1.0 - np.linalg.norm(rij, axis=1) / s) / s  # |F_ij| = (eps / s)(1 - r / s)
+    bearing = pair_force >= marginal_force
+    i, j, rij, s = i[bearing], j[bearing], rij[bearing], s[bearing]
     n = len(atoms)
     out = np.zeros(om.shape, dtype=complex)
     if len(i) == 0:

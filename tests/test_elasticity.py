@@ -80,3 +80,30 @@ def test_unjammed_foam_has_zero_moduli():
     atoms = square_lattice(spacing=1.1)  # no overlaps at all
     m = static_moduli(atoms)
     assert m.G == 0.0 and m.B == 0.0 and m.n_backbone == 0
+
+
+def test_dynamic_moduli_leave_out_a_contact_at_zero_force():
+    """A rattler just touching a neighbour (zero force: a one-sided contact, which an oscillation opens) counts
+    as free; kept, its stiffness would move G*."""
+    from ase_foam.elasticity import dynamic_moduli
+
+    atoms, _ = relaxed_foam(100, phi=0.88, dim=2, seed=3, fmax=1e-10)
+    minimize(atoms, fmax=1e-12)
+    z = atoms.calc.get_coordination()
+    r = int(np.flatnonzero(z == 0)[0])  # a rattler, touching no one
+    radii = atoms.arrays["radii"]
+    d = atoms.get_distances(r, np.arange(len(atoms)), mic=True, vector=True)
+    gap = np.linalg.norm(d, axis=1) - (radii + radii[r])
+    gap[r] = np.inf
+    k = int(np.argmin(gap))
+    touching = atoms.copy()
+    touching.positions[r] += d[k] / np.linalg.norm(d[k]) * (gap[k] + 1e-13 * (radii[r] + radii[k]))
+    touching.calc = BubbleCalculator()
+    pairs, _ = touching.calc.get_contacts(touching)
+    assert sorted(pairs[(pairs == r).any(axis=1)].ravel().tolist()) == sorted([r, k])  # one contact, at ~0 force
+    free = dynamic_moduli(atoms, 3.0, 0.1)
+    assert dynamic_moduli(touching, 3.0, 0.1) == pytest.approx(free, rel=1e-12)
+    kept = dynamic_moduli(touching, 3.0, 0.1, marginal_force=0.0)
+    assert abs(kept / free - 1) > 1e-5
+    with pytest.raises(ValueError, match="marginal_force"):
+        dynamic_moduli(atoms, 3.0, 0.1, marginal_force=-1.0)
