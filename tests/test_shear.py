@@ -143,13 +143,17 @@ def test_steady_shear_run_resumes_bit_exactly_through_a_remap(jammed2d, tmp_path
 
 @pytest.mark.parametrize("integrator", ["euler", "rk4"])
 def test_zero_rate_shear_reproduces_the_unsheared_run(jammed2d, integrator):
+    # 150 steps hold a removal; the two loops differ by round-off (~1e-15) until a contact forms (after ~200
+    # steps here), whose 2D overlap chord, ~sqrt(overlap), magnifies it to 1e-12-1e-9 (seen on two nearby minima)
     a = jammed2d.copy()
-    RipeningDynamics(a, xi=0.1, dt=0.01, integrator=integrator).run(300)
+    plain = RipeningDynamics(a, xi=0.1, dt=0.01, integrator=integrator)
+    plain.run(150)
     b = jammed2d.copy()
     dyn = RipeningDynamics(b, xi=0.1, dt=0.01, integrator=integrator, shear=SteadyShear(0.0))
-    dyn.run(300)
-    np.testing.assert_allclose(b.positions, a.positions, rtol=0, atol=1e-10)
-    np.testing.assert_allclose(b.arrays["radii"], a.arrays["radii"], rtol=1e-9)  # 2D chords: ill-conditioned
+    dyn.run(150)
+    assert len(plain.removals) == len(dyn.removals) == 1
+    np.testing.assert_allclose(b.positions, a.positions, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(b.arrays["radii"], a.arrays["radii"], rtol=1e-12)
 
 
 def test_unsheared_dynamics_uses_the_plain_integrator(jammed2d):
