@@ -65,8 +65,9 @@ _ENERGY_RTOL = 1e-13
 # CG iterations without a new lowest max |F_i| after which CG stops as stalled (and minimize hands back to
 # FIRE). Accepting the last steps within round-off can leave CG wandering at the round-off floor: seen on a
 # weakly jammed 2D foam (U / N ~ 1e-8) whose max |F_i| sat at 1.07e-10 for 2e5 iterations against fmax =
-# 1e-10, where FIRE converged from the same state in ~300 steps. Converging runs set a new lowest max |F_i|
-# every few iterations (CG takes ~100-700 iterations from 1e-5 to 1e-10).
+# 1e-10, where FIRE converged from the same state in ~300 steps. CG takes ~100-700 iterations from 1e-5 to
+# 1e-10, setting a new lowest every few; runs of 1,500-19,000 iterations that did converge in the end were seen
+# too (QR of N = 250 in 3D): those now go back to FIRE at their first plateau of CG_PATIENCE iterations.
 CG_PATIENCE = 1000
 
 
