@@ -61,7 +61,7 @@ from .calculator import BubbleCalculator, raise_if_coincident
 from .geometry import check_minimum_image
 from .neighbors import max_image_contacts, n_blocks, rebuild
 from .threads import using_threads
-from .vectors import axpby_blocks, dot_blocks, force_sums, kick, max_norm2_rows, max_norm_blocks, mix_move
+from .vectors import axpby_blocks, force_sums, kick, max_norm2_rows, max_norm_blocks, mix_move
 
 # stop codes of the numba loop
 RUNNING, CONVERGED, UNJAMMED, STALLED, NONFINITE, COINCIDENT, MULTIPLE = 0, 1, 2, 3, 4, 5, 6
@@ -100,14 +100,6 @@ def _max_force(forces, nblocks):
     if nblocks > 1:
         return max_norm_blocks(forces, nblocks)
     return math.sqrt(max_norm2_rows(forces, 0, forces.shape[0]))
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _dot(a, b, nblocks):
-    """a . b: BLAS in one block (the serial loop's rounding, unchanged), else summed block by block."""
-    if nblocks > 1:
-        return dot_blocks(a, b, nblocks)
-    return np.dot(a.reshape(-1), b.reshape(-1))
 
 
 @njit(cache=True, nogil=True, inline="always")
