@@ -298,6 +298,13 @@ def million(small: int = 10_000, large: int = 1_000_000) -> dict:
     }
 
 
+def add_million(payload: dict) -> None:
+    """Goal 6 (:func:`million`) and the commit that made it, into ``payload`` (peers.json's sections)."""
+    payload["million"] = million()
+    payload["million_commit"] = machine().get("commit")
+    print(f"  N = 1e6 Euler step (ripening on): {payload['million']}", flush=True)
+
+
 # ------------------------------------------------------------------ threads
 def thread_scaling(n: int, rounds: int = 5, threads: int = 2) -> dict:
     """Goal 5: the kernel, get_forces, FIRE and the ripening Euler step on 1 and ``threads`` threads.
@@ -512,9 +519,7 @@ def main() -> None:
         from common import RESULTS
 
         payload = json.loads((RESULTS / "peers.json").read_text())
-        payload["million"] = million()
-        payload["million_commit"] = machine().get("commit")
-        print(f"  N = 1e6 Euler step (ripening on): {payload['million']}", flush=True)
+        add_million(payload)
         write_json("peers.json", payload)
         return
     if args.threads_only:
@@ -548,9 +553,7 @@ def main() -> None:
             payload["euler_rows"] = f"The Euler rows at N = {kept} are the full run's; those at N = {timed}"
         payload["euler_commit"] = machine().get("commit")
         if args.million:
-            payload["million"] = million()
-            payload["million_commit"] = machine().get("commit")
-            print(f"  N = 1e6 Euler step (ripening on): {payload['million']}", flush=True)
+            add_million(payload)
         write_json("peers.json", payload)
         return
     rows = []
@@ -573,9 +576,7 @@ def main() -> None:
         payload = {"machine": machine(), "skin": SKIN, "types": N_TYPES, "rows": rows, "command": " ".join(sys.argv)}
         write_json("peers.json", payload | extra)
     if args.million:
-        extra["million"] = million()
-        extra["million_commit"] = machine().get("commit")
-        print(f"  N = 1e6 Euler step (ripening on): {extra['million']}", flush=True)
+        add_million(extra)
         write_json("peers.json", payload | extra)
     chart(rows, DOCS_IMG / "bench_peers.png")
 
