@@ -60,7 +60,7 @@ from .io import (
     count_frames,
     read,
 )
-from .neighbors import VerletList
+from .neighbors import VerletList, compact_stages, kept_rows
 from .protocols import random_positions
 from .ripening import radii_from_volumes, volumes_from_radii
 from .stability import REAL_STABILITY_EXTENT, lambda_max
@@ -332,10 +332,11 @@ class RipeningDynamics(StopReason, MolecularDynamics):
     def _allocate(self, rebuild: bool = True) -> None:
         n = len(self.pos)
         # the stage slopes live in flat buffers, so that a removal compacts them in place (_compact)
-        self._kp_flat = np.zeros(4 * n * 3)
-        self._kv_flat = np.zeros(4 * n)
-        self.kp = self._kp_flat.reshape(4, n, 3)
-        self.kv = self._kv_flat.reshape(4, n)
+        stages = I.n_stages(self.integrator)
+        self._kp_flat = np.zeros(stages * n * 3)
+        self._kv_flat = np.zeros(stages * n)
+        self.kp = self._kp_flat.reshape(stages, n, 3)
+        self.kv = self._kv_flat.reshape(stages, n)
         self.ypos = np.zeros((n, 3))
         self.yvol = np.zeros(n)
         self.rad_before = np.zeros(n)
@@ -672,24 +673,25 @@ class RipeningDynamics(StopReason, MolecularDynamics):
             self.removals.append((t, int(self.ids[k]), a_last))
         keep = self.vol > 0.0
         n = len(keep)
+        live = np.flatnonzero(keep)
         self.nl.drop(keep)
-        self.pos = np.ascontiguousarray(self.pos[keep])
-        self.vol = np.ascontiguousarray(self.vol[keep])
-        self.radii = np.ascontiguousarray(self.radii[keep])
-        self.ids = self.ids[keep]
+        # the loop's own arrays shrink in place (new ones cost their page faults: ~5 ms per 24 MB at N = 1e6)
+        self.pos = kept_rows(self.pos, live)
+        self.vol = kept_rows(self.vol, live)
+        self.radii = kept_rows(self.radii, live)
+        self.ids = kept_rows(self.ids, live)
         del self.atoms[gone.tolist()]
         self._sync_atoms()
-        # The stage slopes and scratch shrink in place: a fresh zeroed set of them (4 stages of
+        # The stage slopes and scratch shrink in place: a fresh zeroed set of them (up to 4 stages of
         # slopes) cost ~20 ms per call at N = 1e5, more than 20 Euler steps, paid at every
         # observer call of a run whose bubbles vanish.
-        live = np.flatnonzero(keep)
         m = len(live)
         stages = self.kp.shape[0]
-        I.compact_stages(self._kp_flat, stages, n, live, 3)
-        I.compact_stages(self._kv_flat, stages, n, live, 1)
+        compact_stages(self._kp_flat, stages, n, live, 3)
+        compact_stages(self._kv_flat, stages, n, live, 1)
         self.kp = self._kp_flat[: stages * m * 3].reshape(stages, m, 3)
         self.kv = self._kv_flat[: stages * m].reshape(stages, m)
-        self.dprev = np.ascontiguousarray(self.dprev[keep])
+        self.dprev = kept_rows(self.dprev, live)
         for name in ("ypos", "yvol", "rad_before"):  # scratch: zeroed as when allocated
             shrunk = getattr(self, name)[:m]
             shrunk[:] = 0.0

@@ -57,7 +57,15 @@ import numpy as np
 from numba import njit, prange
 
 from . import kernels
-from .neighbors import _BOUND_SLACK, excursion_term, excursion_tops, max_image_contacts, rebuild, refresh, top_two
+from .neighbors import (
+    _BOUND_SLACK,
+    excursion_term,
+    excursion_tops,
+    max_image_contacts,
+    rebuild,
+    refresh,
+    top_two,
+)
 from .ripening import (
     EVERY_VOLUME,
     apply_rate_law,
@@ -137,6 +145,23 @@ def tableau(method: str):
         b = np.array([1.0])
         e = np.zeros(1)
     return A, b, e
+
+
+def n_stages(method: str) -> int:
+    """How many stage slopes (f at a stage state) ``method`` keeps: the rows of ``kp`` and ``kv`` it uses.
+
+    The explicit methods one per stage of their tableau (bs23's last is
+    FSAL, f(y_new)); ros1 f(y) and the solve's solution, ros2 the second
+    stage's right-hand side and solution too (the solutions are the next
+    step's warm starts). Slopes that a method never touches are not
+    allocated: at N = 1e6 Euler's three spare rows were 72 MB that every
+    removal's compaction copied, the first time by page faults (~100 ms).
+    """
+    if method == "ros1":
+        return 2
+    if method == "ros2":
+        return 4
+    return tableau(method)[0].shape[0]
 
 
 @njit(cache=True, nogil=True)
@@ -581,24 +606,6 @@ def _euler_bubbles_blocks(
             (n * b) // nblocks, (n * (b + 1)) // nblocks, h, pos, vol, radii, inv_a, kp0, kv0, dprev, rad_before,
             ref_pos, ref_rad, ripen, alpha, b_mf, inv_mean, dim, gone, part[b],
         )  # fmt: skip
-
-
-@njit(cache=True, nogil=True)
-def compact_stages(flat, stages, n, live, width):
-    """Keep the rows ``live`` (ascending) of (stages, n, width) slopes held in ``flat``, in place.
-
-    Afterwards ``flat[:stages * m * width]`` holds the (stages, m, width)
-    array of the kept rows, m = len(live). Every row moves to an index no
-    later than its own and the copy goes forward, so it never overwrites a
-    row still to move.
-    """
-    m = live.shape[0]
-    for s in range(stages):
-        for k in range(m):
-            src = (s * n + live[k]) * width
-            dst = (s * m + k) * width
-            for c in range(width):
-                flat[dst + c] = flat[src + c]
 
 
 @njit(cache=True, nogil=True)

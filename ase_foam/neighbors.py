@@ -853,12 +853,43 @@ def put_rows(src, order, out):
 
 
 @njit(cache=True, nogil=True)
+def compact_stages(flat, stages, n, live, width):
+    """Keep the rows ``live`` (ascending) of (stages, n, width) slopes held in ``flat``, in place.
+
+    Afterwards ``flat[:stages * m * width]`` holds the (stages, m, width)
+    array of the kept rows, m = len(live). Every row moves to an index no
+    later than its own and the copy goes forward, so it never overwrites a
+    row still to move. The kept rows go as runs of consecutive rows, each one
+    flat copy (the rows before the first removal, in the first stage, not at
+    all): a loop per row over its ``width`` values took 107 ms at N = 1e6
+    (4 stages, width 3 and 1), a third of a list build, at every removal's
+    compaction.
+    """
+    m = live.shape[0]
+    for s in range(stages):
+        k = 0
+        while k < m:
+            k1 = k + 1
+            while k1 < m and live[k1] == live[k1 - 1] + 1:
+                k1 += 1
+            src = (s * n + live[k]) * width
+            dst = (s * m + k) * width
+            if src != dst:
+                for e in range((k1 - k) * width):
+                    flat[dst + e] = flat[src + e]
+            k = k1
+
+
+@njit(cache=True, nogil=True)
 def drop_bubbles(offsets, partners, keep):
     """The list without the bubbles where ``keep`` is False, renumbered; returns (offsets, partners, n_pairs).
 
     Every remaining entry keeps its place, so the list stays what a build at
     the reference state gave for the remaining bubbles: valid under the same
     buffer criterion, at O(list) cost instead of a rebuild's cell binning.
+    In place: each row and entry moves to an index no later than its own, so
+    the returned arrays are ``offsets[:m + 1]`` and ``partners`` itself (new
+    arrays of the list's size cost page faults, ~10 ms at N = 1e6).
     """
     n = keep.shape[0]
     new_index = np.empty(n, dtype=np.int64)
@@ -869,22 +900,36 @@ def drop_bubbles(offsets, partners, keep):
             m += 1
         else:
             new_index[i] = -1
-    new_offsets = np.empty(m + 1, dtype=np.int64)
-    out = np.empty(max(offsets[n], 1), dtype=partners.dtype)
     q = 0
     row = 0
+    lo = offsets[0]
     for i in range(n):
-        if not keep[i]:
-            continue
-        new_offsets[row] = q
-        for p in range(offsets[i], offsets[i + 1]):
-            j = new_index[partners[p]]
-            if j >= 0:
-                out[q] = j
-                q += 1
-        row += 1
-    new_offsets[m] = q
-    return new_offsets, out, q
+        hi = offsets[i + 1]  # read before row (<= i) is written
+        if keep[i]:
+            offsets[row] = q
+            for p in range(lo, hi):
+                j = new_index[partners[p]]
+                if j >= 0:
+                    partners[q] = j  # q <= p: an entry still to read is never overwritten
+                    q += 1
+            row += 1
+        lo = hi
+    offsets[m] = q
+    return offsets[: m + 1], partners, q
+
+
+def kept_rows(a: np.ndarray, live: np.ndarray) -> np.ndarray:
+    """The rows ``live`` (ascending) of ``a``, moved to its front in place; returns the view of them.
+
+    ``a[live]`` for an array the caller owns, without a new array: at N = 1e6
+    each new array of a removal's compaction cost its page faults (~5 ms per
+    24 MB). Falls back to ``a[live]`` where ``a`` is not C-contiguous.
+    """
+    n = a.shape[0]
+    if n == 0 or not a.flags.c_contiguous:
+        return np.ascontiguousarray(a[live])
+    compact_stages(a.reshape(-1), 1, n, live, a.size // n)
+    return a[: len(live)]
 
 
 class VerletList:
@@ -963,8 +1008,9 @@ class VerletList:
         """Remove the bubbles where ``keep`` is False (vanished ones), without a rebuild."""
         keep = np.ascontiguousarray(keep, dtype=np.bool_)
         self.offsets, self.partners, self.n_pairs = drop_bubbles(self.offsets, self.partners, keep)
-        self.ref_positions = np.ascontiguousarray(self.ref_positions[keep])
-        self.ref_radii = np.ascontiguousarray(self.ref_radii[keep])
+        live = np.flatnonzero(keep)
+        self.ref_positions = kept_rows(self.ref_positions, live)
+        self.ref_radii = kept_rows(self.ref_radii, live)
 
     def update(self, positions: np.ndarray, radii: np.ndarray, box: Box) -> bool:
         """Make the list valid for this state; True if it was rebuilt."""

@@ -265,14 +265,46 @@ def euler_step_ns(atoms, ripening: bool, steps: int, xi: float = 1e-3, alpha: fl
     return 1e9 * (time.perf_counter() - t0) / (steps * len(a))
 
 
+def ripening_window(atoms, steps: int, skin: float | None = None, warm: int = 5) -> dict:
+    """The paper's Euler (xi = 1e-3, dt = xi / 10, ripening on, alpha = 0.05) over steps ``warm`` .. ``warm + steps``.
+
+    ns per bubble-step of the timed steps, with the list rebuilds and the
+    removals in them. The removals' compaction at the end of the call is in
+    the time, as in any run (once per observer or frame interval).
+    """
+    from ase_foam import BubbleCalculator
+    from ase_foam.dynamics import RipeningDynamics
+
+    a = atoms.copy()
+    a.calc = BubbleCalculator()
+    extra = {} if skin is None else {"skin": skin}
+    dyn = RipeningDynamics(a, xi=1e-3, integrator="euler", ripening=True, alpha=0.05, stability="ignore", **extra)
+    dyn.run(warm)  # compile and warm up
+    b0, r0, n0 = dyn.n_rebuilds, len(dyn.removals), len(a)
+    t0 = time.perf_counter()
+    dyn.run(steps)
+    return {
+        "ns": 1e9 * (time.perf_counter() - t0) / (steps * n0),
+        "rebuilds": dyn.n_rebuilds - b0,
+        "removals": len(dyn.removals) - r0,
+        "skin": dyn.nl.skin,
+    }
+
+
+MILLION_STEPS = 100  # the same window of steps at both sizes: the early steps of a fresh foam move fastest
 MILLION = """
-import sys, time, json
+import sys, json
+import numpy as np
 sys.path.insert(0, {here!r})
 import peers
 from step_parts import relaxed  # random_foam, phi = 0.75, 300 FIRE steps off a random start; cached
 out = {{}}
-for n in ({small}, {large}):
-    out[n] = peers.euler_step_ns(relaxed(n), ripening=True, steps=max(20, int(2e7 // n)))
+for skin in (None, 0.2):
+    for n, repeats in (({small}, 5), ({large}, 1)):
+        atoms = relaxed(n)
+        runs = [peers.ripening_window(atoms, {steps}, skin) for _ in range(repeats)]
+        best = sorted(runs, key=lambda r: r["ns"])[len(runs) // 2]  # the median run
+        out[f"{{n}}/{{skin}}"] = best
 hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0]
 out['peak_rss_mb'] = int(hwm.split()[1]) / 1024
 print(json.dumps(out))
@@ -280,20 +312,34 @@ print(json.dumps(out))
 
 
 def million(small: int = 10_000, large: int = 1_000_000) -> dict:
-    """Goal 6: the ripening Euler step at N = 1e6 against N = 1e4 (same protocol), and the peak memory."""
+    """Goal 6: the ripening Euler step at N = 1e6 against N = 1e4 (same steps of the same protocol), and the peak memory.
+
+    Both sizes are timed over the same window of steps (:data:`MILLION_STEPS`
+    after 5), on the dynamics' default skin and on skin = 0.2 (a
+    thicker buffer: fewer rebuilds, which the largest of 1e6 excursions
+    brings sooner, for a longer list); the median of 5 runs at N = 1e4, one
+    run (1e8 bubble-steps) at 1e6.
+    """
     import json
     import subprocess
 
-    code = MILLION.format(here=str(Path(__file__).parent), small=small, large=large)
+    code = MILLION.format(here=str(Path(__file__).parent), small=small, large=large, steps=MILLION_STEPS)
     env = dict(os.environ, NUMBA_NUM_THREADS="1")  # one thread, as every other row
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
     got = json.loads(res.stdout.strip().splitlines()[-1])
+    small_run, large_run = got[f"{small}/None"], got[f"{large}/None"]
+    thick = {"small": got[f"{small}/0.2"], "large": got[f"{large}/0.2"]}
+    thick["ratio"] = thick["large"]["ns"] / thick["small"]["ns"]
     return {
         "n_small": small,
         "n_large": large,
-        "ns_per_bubble_step_small": got[str(small)],
-        "ns_per_bubble_step_large": got[str(large)],
-        "ratio": got[str(large)] / got[str(small)],
+        "steps": MILLION_STEPS,
+        "ns_per_bubble_step_small": small_run["ns"],
+        "ns_per_bubble_step_large": large_run["ns"],
+        "ratio": large_run["ns"] / small_run["ns"],
+        "small": small_run,
+        "large": large_run,
+        "skin_0.2": thick,
         "peak_rss_mb": got["peak_rss_mb"],
     }
 

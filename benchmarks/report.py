@@ -501,6 +501,34 @@ def history_table(d) -> list[str]:
     return [*out, ""]
 
 
+def million_cell(d) -> str:
+    """Goal 6's measurement and verdict cells, from peers.py's ``million`` section."""
+    big = d.get("million")
+    if not big:
+        return "not measured (`--million`) |"
+    commit = d.get("million_commit", d["machine"].get("commit", "?"))
+    where = f"(`--million` or `--million-only` at commit {commit})"
+    ok = big["ratio"] <= 1.5 and big["peak_rss_mb"] < 2048
+    if "steps" not in big:  # the older protocol: 20 steps at 1e6 against 2000 at 1e4
+        return (
+            f"{big['ns_per_bubble_step_large']:.0f} against {big['ns_per_bubble_step_small']:.0f} ns "
+            f"({big['ratio']:.2f}x, one thread), peak {big['peak_rss_mb']:.0f} MB {where} | {yes(ok)}"
+        )
+
+    def counts(r):
+        return f"{r['rebuilds']} rebuilds, {r['removals']:,} removals"
+
+    thick = big["skin_0.2"]
+    return (
+        f"{big['ns_per_bubble_step_large']:.0f} against {big['ns_per_bubble_step_small']:.0f} ns "
+        f"({big['ratio']:.2f}x; one thread, the same {big['steps']} steps of a fresh relaxed foam at both sizes: "
+        f"{counts(big['large'])} at N = 1e6, {counts(big['small'])} at 1e4). With skin = 0.2 instead of the "
+        f"default {big['large']['skin']:g}: {thick['large']['ns']:.0f} against {thick['small']['ns']:.0f} ns "
+        f"({thick['ratio']:.2f}x; {counts(thick['large'])} at 1e6). Peak memory {big['peak_rss_mb']:.0f} MB "
+        f"{where} | {yes(ok)}"
+    )
+
+
 def threads_row(d) -> str:
     """Goal 5's row: each path's speed-up on 2 threads at the largest N, from peers.py --threads-only."""
     th = d.get("threads")
@@ -600,7 +628,6 @@ def peers_section(lines):
     euler = get.get((10_000, "ase_foam Euler step, ripening on"))
     euler_off = get.get((10_000, "ase_foam Euler step, ripening off"))
     euler_flux = get.get((10_000, "ase_foam Euler step, ripening on, no removals"))
-    big = d.get("million")
 
     def span(values):
         v = [x for x in values.values() if x is not None]
@@ -643,15 +670,7 @@ def peers_section(lines):
         "foam in Z-order (scattered input of N >= 32768 is computed in Z-order and answered in its own) | "
         f"{yes(all(v is not None and v <= 1.1 for v in order.values()))} |",
         threads_row(d),
-        "| 6. N = 1e6 ripening step within 1.5x of N = 1e4, memory under 2 GB | "
-        + (
-            f"{big['ns_per_bubble_step_large']:.0f} against {big['ns_per_bubble_step_small']:.0f} ns "
-            f"({big['ratio']:.2f}x, one thread, a fresh relaxed foam whose rattlers vanish every step), peak "
-            f"{big['peak_rss_mb']:.0f} MB (`--million` or `--million-only` at commit {d.get('million_commit', m.get('commit', '?'))}) | "
-            f"{yes(big['ratio'] <= 1.5 and big['peak_rss_mb'] < 2048)} |"
-            if big
-            else "not measured (`--million`) | |"
-        ),
+        "| 6. N = 1e6 ripening step within 1.5x of N = 1e4, memory under 2 GB | " + million_cell(d) + " |",
         "",
         *history_table(d),
         "What the kernel does: the list is walked in chunks of 64 entries across rows; each chunk is "

@@ -310,7 +310,7 @@ def test_rattlers_factor_scales_the_radii_to_round_off(dim):
 def test_stage_slopes_compact_in_place_as_fancy_indexing():
     """A removal shrinks the integrators' (4, n, width) stage slopes in their flat buffer: the kept rows of
     every stage, in order, as numpy's fancy indexing gives them (the dynamics' _compact)."""
-    from ase_foam.integrators import compact_stages
+    from ase_foam.neighbors import compact_stages
 
     rng = np.random.default_rng(3)
     n = 50
