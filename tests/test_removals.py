@@ -307,6 +307,39 @@ def test_rattlers_factor_scales_the_radii_to_round_off(dim):
             assert abs(mean_s / mean_r - 1.0) < 1e-15
 
 
+def test_kept_rows_move_in_place_as_fancy_indexing():
+    """A removal's compaction of the loop's own arrays: ``a[live]`` in ``a``'s own memory, any dtype and width."""
+    from ase_foam.neighbors import kept_rows
+
+    rng = np.random.default_rng(5)
+    n = 40
+    for a in (rng.standard_normal((n, 3)), rng.standard_normal(n), rng.integers(0, 1000, n)):
+        for live in (np.flatnonzero(rng.random(n) > 0.4), np.arange(n), np.array([n - 1]), np.arange(0)):
+            ref = a[live].copy()
+            buf = a.copy()
+            out = kept_rows(buf, live)
+            assert np.array_equal(out, ref) and out.dtype == a.dtype
+            assert out.base is buf or out is buf or len(live) == 0  # no new array
+    strided = rng.standard_normal((n, 6))[:, ::2]  # not C-contiguous: a copy, as fancy indexing
+    live = np.arange(0, n, 3)
+    assert np.array_equal(kept_rows(strided, live), strided[live])
+
+
+def test_each_integrator_keeps_the_stage_slopes_it_uses():
+    """Euler keeps one stage slope, the others those of their stages and solves (n_stages)."""
+    from ase_foam import BubbleCalculator, random_foam
+    from ase_foam.dynamics import RipeningDynamics
+    from ase_foam.integrators import n_stages
+
+    assert {m: n_stages(m) for m in ("euler", "heun", "rk4", "bs23", "ros1", "ros2")} == {
+        "euler": 1, "heun": 2, "rk4": 4, "bs23": 4, "ros1": 2, "ros2": 4,
+    }  # fmt: skip
+    atoms = random_foam(30, phi=0.8, dim=2, seed=1)
+    atoms.calc = BubbleCalculator()
+    dyn = RipeningDynamics(atoms, xi=1.0, integrator="euler", stability="ignore")
+    assert dyn.kp.shape == (1, 30, 3) and dyn.kv.shape == (1, 30)
+
+
 def test_stage_slopes_compact_in_place_as_fancy_indexing():
     """A removal shrinks the integrators' (4, n, width) stage slopes in their flat buffer: the kept rows of
     every stage, in order, as numpy's fancy indexing gives them (the dynamics' _compact)."""
