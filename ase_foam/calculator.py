@@ -193,8 +193,9 @@ class BubbleCalculator(Calculator):
         Verlet buffer r_buffer as a fraction of the mean radius (default 0.3).
         Affects speed only, never results.
     cell_size : float or None
-        Cell side l_c of the cell list (length units); None uses 3 mean radii
-        (see :class:`ase_foam.neighbors.VerletList`). Affects speed only.
+        Cell side l_c of the cell list (length units); None uses 5 mean radii
+        (see :class:`ase_foam.neighbors.VerletList`). Affects speed only:
+        results are bit-identical for any cell size.
     threads : int or None
         Threads of the force loops (default None: what numba is given). Affects
         speed only: results are bit-identical for any count (:mod:`ase_foam.threads`).

@@ -34,6 +34,12 @@ from numba.extending import intrinsic
 
 from .geometry import Box
 
+# The cells' side in mean radii where none is given. Measured on relaxed Weibull foams (one thread, the
+# dynamics' skin 0.1, rows sorted): a build took 388 / 343 / 313 ns per bubble at 3 / 4 / 5 <a> for N = 1e3
+# in 3D, 413 / 361 / 333 at 1e4, 497 / 486 / 394 at 1e6; in 2D 418 / 374 / 334 at 1e5 (217 / 265 / 239 at
+# 1e3). 6 <a> leaves too few cells across a small box (1531 at 1e3 in 3D).
+CELL_MEAN_RADII = 5.0
+
 
 @njit(cache=True, nogil=True, inline="always")
 def min_image(dx, dy, dz, H, Hinv, ortho):
@@ -335,6 +341,28 @@ def _list_rows(
     return i1, m
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _sort_rows(offsets, partners, i0, i1):
+    """Rows i0 .. i1-1 of the list in ascending partner order (insertion sort: ~4 entries a row)."""
+    for i in range(i0, i1):
+        lo = offsets[i]
+        for p in range(lo + 1, offsets[i + 1]):
+            v = partners[p]
+            q = p - 1
+            while q >= lo and partners[q] > v:
+                partners[q + 1] = partners[q]
+                q -= 1
+            partners[q + 1] = v
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _sort_rows_blocks(offsets, partners, nblocks):
+    n = offsets.shape[0] - 1
+    bounds = _block_bounds(n, nblocks)
+    for b in prange(nblocks):
+        _sort_rows(offsets, partners, bounds[b], bounds[b + 1])
+
+
 @njit(cache=True, nogil=True)
 def build_half_list(pos, radii, H, Hinv, ortho, dim, r_buffer, cell_size, partners, nblocks=0):
     """Build the non-redundant buffered list; returns (offsets, partners, n_pairs).
@@ -435,6 +463,12 @@ def build_half_list(pos, radii, H, Hinv, ortho, dim, r_buffer, cell_size, partne
     offsets[0] = 0
     for i in range(n):
         offsets[i + 1] = offsets[i] + counts[i]
+    # Each row in ascending partner order: the list then depends on the pairs alone, not on the cells'
+    # size or the search's order, and so do the kernels' sums (and their gathers go forward in memory).
+    if nblocks == 1:
+        _sort_rows(offsets, partners, 0, n)
+    else:
+        _sort_rows_blocks(offsets, partners, nblocks)
     return offsets, partners, m_pairs
 
 
@@ -800,7 +834,7 @@ def excursion_decision(res, excursion, r_buffer, rows, radii, ref_pos, ref_rad):
 def rebuild(pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, partners):
     """Fresh build at the current state; updates ``ref_pos``, ``ref_rad``, ``r_buffer[0]`` in place.
 
-    ``r_buffer = skin * <a>`` and, for ``cell_size <= 0``, ``l_c = 3 <a>``, both
+    ``r_buffer = skin * <a>`` and, for ``cell_size <= 0``, ``l_c = 5 <a>``, both
     from the current mean radius. Returns (offsets, partners, n_pairs).
     """
     # <a> of the live bubbles: vanished ones (a = 0) may wait in the arrays to be dropped
@@ -812,7 +846,7 @@ def rebuild(pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, 
             live += 1
     mean_a = total / live if live > 0 else 1.0
     r_buffer[0] = skin * mean_a
-    l_c = cell_size if cell_size > 0.0 else 3.0 * mean_a
+    l_c = cell_size if cell_size > 0.0 else CELL_MEAN_RADII * mean_a
     offsets, partners, m = build_half_list(pos, radii, H, Hinv, ortho, dim, r_buffer[0], l_c, partners)
     ref_pos[:, :] = pos
     ref_rad[:] = radii
@@ -944,10 +978,13 @@ class VerletList:
         (large moves), 0.1 the slow ripening dynamics, where most rebuilds come
         from bubble removals anyway (docs/benchmarks.md).
     cell_size : float or None
-        Cell side ``l_c`` in length units. None uses 3 mean radii: the paper
-        suggests about one mean radius, but with the per-bubble search range
-        a cell of ~3 <a> scans fewer empty cells and builds the Weibull foam
-        about 3x faster here (docs/benchmarks.md); results do not depend on it.
+        Cell side ``l_c`` in length units. None uses :data:`CELL_MEAN_RADII`
+        (5) mean radii: the paper suggests about one mean radius, but with the
+        per-bubble search range a build's cost is each column of cells it
+        visits more than each candidate it tests, and the Weibull foam builds
+        ~4x faster with 3 <a> than with 1 <a>, 10-20% faster again with 5 <a>
+        than with 3 (docs/benchmarks.md). Results do not depend on it, bit for
+        bit: each row of the list is in ascending partner order.
     """
 
     def __init__(self, skin: float = 0.3, cell_size: float | None = None):
@@ -990,7 +1027,7 @@ class VerletList:
 
     @property
     def cell_size_arg(self) -> float:
-        """``cell_size`` as the numba loops take it (<= 0 means 3 <a>)."""
+        """``cell_size`` as the numba loops take it (<= 0 means :data:`CELL_MEAN_RADII` <a>)."""
         return -1.0 if self.cell_size is None else float(self.cell_size)
 
     @property

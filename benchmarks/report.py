@@ -723,7 +723,12 @@ def peers_section(lines):
         "the columns of cells around it, a column's cells being one run of the sorted copies, with no branch: "
         "the tests of a run in their own loop, which LLVM vectorises (unsigned indices, the sorted copies by "
         "component), then the writes, and the row's gaps to the cells computed once (625 -> 510 -> 400 ns per "
-        "bubble over the last two sessions, the same lists).",
+        "bubble over the last two sessions, the same lists). A build costs more per column of cells it visits "
+        "than per candidate it tests (a column's run holds ~6 candidates at 3 <a>, too few for the vectorised "
+        "loop): cells of 5 <a> instead of 3 build 10-20% faster (N = 1e3-1e6, 3D; in 2D at 1e5), with each "
+        "row then sorted by partner index, which makes the list, and the kernels' sums, independent of the "
+        "cell size bit for bit, and makes the kernels' gathers go forward in memory (the flux kernel 2-5% "
+        "faster at N = 1e5-1e6, measured in one process on the same pairs).",
         "* **3 (`get_forces`):** a call in which only the positions moved (an optimiser's or a dynamics' "
         "call through ASE) is answered by one numba call, the pass then the kernel: the pass compares the positions with "
         "the calculator's copy and refills it, checks that they are finite, that radii and numbers did not "
@@ -833,7 +838,23 @@ def step_parts_text() -> str:
         "partner rows of the entry 64 ahead (an LLVM prefetch; the same results), which took the flux kernel "
         "at N = 1e6 from 88 to 76 ns and the force kernel from 68 to 61 (at N = 1e5 it gains nothing). "
         "Removals: each step with vanishing rattlers scales every volume, radius and 1/a, one blocked pass "
-        "of products over the foam (~1.5 ns per bubble)."
+        "of products over the foam (~1.5 ns per bubble)." + compaction_text(small, big)
+    )
+
+
+def compaction_text(small, big) -> str:
+    """The removals' compaction, where step_parts.json has it (from 5f28237 on)."""
+    if "compaction_ns" not in big["removals"]:
+        return ""
+    c_big, c_small = big["removals"], small["removals"]
+    return (
+        f" After the numba call the vanished bubbles are dropped (the loop's arrays, the list, the Atoms): "
+        f"{c_big['compaction_ns']:.0f} ns per bubble at N = 1e6 and {c_small['compaction_ns']:.0f} at 1e4, once "
+        f"per call that removed bubbles, i.e. per observer or frame interval ({c_big['compactions']} in the "
+        f"{c_big['steps']} timed steps: ~{c_big['compaction_ns'] * c_big['compactions'] / c_big['steps']:.1f} ns "
+        "per bubble-step here, less with longer intervals). It shrinks the loop's own arrays and the list in "
+        "place, and keeps only the stage slopes the integrator uses: new arrays, and Euler's three "
+        "never-touched stages of four, had cost their page faults (165 -> 121 ms at N = 1e6, 5f28237)."
     )
 
 

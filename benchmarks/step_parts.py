@@ -9,11 +9,14 @@ For each N, on the foam of ``peers.py --million`` (``random_foam``, phi =
 0.75, relaxed by 300 FIRE steps, cached in benchmarks/_runs/million_states/),
 one thread:
 
-* the whole Euler step (dt = xi / 10, xi = 1e-3) with ripening but nothing
+* the whole Euler step (dt = xi / 10, xi = 1e-3; steps 5-105) with ripening but nothing
   vanishing (alpha = 1e-12) and with the rattlers vanishing (alpha = 0.05),
   ns per bubble-step, and the rebuilds and removals in the timed steps;
-* the flux kernel alone (:func:`ase_foam.kernels.forces_flux`, list reused);
-* one list build (:func:`ase_foam.neighbors.build_half_list`), ns per bubble.
+* the flux kernel alone (:func:`ase_foam.kernels.forces_flux`, list reused, the dynamics' skin 0.1);
+* one list build (:func:`ase_foam.neighbors.build_half_list`), ns per bubble;
+* the removals' compaction (``RipeningDynamics._compact``, once per numba
+  call that removed bubbles: once per observer or frame interval), ns per
+  bubble each.
 
 The step less the kernel is the bubble pass, the rebuilds (their count times
 the build) and the removals. Writes benchmarks/results/step_parts.json.
@@ -33,6 +36,7 @@ import numpy as np  # noqa: E402
 
 HERE = Path(__file__).parent
 STATES = HERE / "_runs" / "million_states"
+STEPS = 100  # the same window of steps at every size: a fresh foam's early steps move fastest (peers.MILLION_STEPS)
 
 
 def relaxed(n: int):
@@ -61,7 +65,7 @@ def parts(n: int) -> dict:
     box = box_of(atoms)
     pos = np.ascontiguousarray(atoms.positions)
     radii = atoms.arrays["radii"].copy()
-    nl = VerletList(skin=0.3)  # the calculator's default
+    nl = VerletList(skin=0.1)  # the dynamics' default
     nl.build(pos, radii, box)
     f, q, st = np.zeros((n, 3)), np.zeros(n), np.full(2, -1, dtype=np.int64)
     args = (pos, radii, 1.0 / radii, box.H, box.Hinv, box.ortho, 3, nl.offsets, nl.partners, 1.0, f, q, st, 1.0)
@@ -77,13 +81,21 @@ def parts(n: int) -> dict:
         nl.build(pos, radii, box)
         builds.append((time.perf_counter() - t0) * 1e9 / n)
     out = {"n": n, "flux_kernel_ns": kernel_ns, "build_ns": min(builds)}
-    steps = max(20, int(2e7 // n))
+    steps = STEPS
     for label, alpha in (("no_removals", 1e-12), ("removals", 0.05)):
         a = atoms.copy()
         a.calc = BubbleCalculator()
         dyn = RipeningDynamics(a, xi=1e-3, integrator="euler", ripening=True, alpha=alpha, stability="ignore")
         dyn.run(5)
         b0, r0 = dyn.n_rebuilds, len(dyn.removals)
+        compact, spent = dyn._compact, []
+
+        def timed(*args, compact=compact, spent=spent):
+            t = time.perf_counter()
+            compact(*args)
+            spent.append(time.perf_counter() - t)
+
+        dyn._compact = timed  # the removals' compaction (Python, after the numba call): its share of the run
         t0 = time.perf_counter()
         dyn.run(steps)
         out[label] = {
@@ -91,6 +103,8 @@ def parts(n: int) -> dict:
             "steps": steps,
             "rebuilds": dyn.n_rebuilds - b0,
             "removals": len(dyn.removals) - r0,
+            "compactions": len(spent),
+            "compaction_ns": 1e9 * sum(spent) / max(len(spent), 1) / n,  # per bubble, each
         }
     return out
 

@@ -178,12 +178,38 @@ def _perturbed_minimum(minimum):
     return atoms
 
 
+def _bearing_lambda_max(atoms, marginal_force=1e-8):
+    """lambda_max of the Hessian of the contacts that carry more force than ``marginal_force``.
+
+    A contact at zero force (a rattler touching, overlap ~1e-12) is one-sided:
+    the first half-period of its mode that pulls opens it, so its stiffness
+    cannot hold an instability, and past its limit the dynamics only chatter
+    at its overlap. On this module's minimum (rows of the list sorted) 22 of 776
+    contacts were such, and one pair of them set the full Hessian's
+    lambda_max: 6.96 against 4.73.
+    """
+    import scipy.sparse.linalg as spla
+
+    from ase_foam.elasticity import _contacts, _hessian, _stiffness
+
+    i, j, rij, s, dim, _ = _contacts(atoms)
+    eps = float(atoms.calc.parameters["epsilon"])
+    bearing = eps * (1.0 - np.linalg.norm(rij, axis=1) / s) / s >= marginal_force
+    H = _hessian(_stiffness(rij[bearing], s[bearing], eps, dim), i[bearing], j[bearing], len(atoms), dim)
+    return float(spla.eigsh(H, k=1, which="LA")[0][0])
+
+
 @pytest.mark.parametrize("method", ["euler", "heun", "rk4"])
 def test_stability_boundary_is_where_predicted(method, minimum3d):
+    """The explicit methods diverge past c xi / lambda_max of the contacts that carry force, and not before;
+    the dynamics' own limit (every contact, the perturbed state's) is at or inside it."""
+    from ase_foam.dynamics import REAL_STABILITY_EXTENT
+
     atoms = _perturbed_minimum(minimum3d)
     xi = 1e-3
     probe = RipeningDynamics(atoms, xi=xi, integrator=method, ripening=False, stability="ignore")
-    dt_crit = probe.critical_dt()
+    dt_crit = REAL_STABILITY_EXTENT[method] * xi / _bearing_lambda_max(fresh(minimum3d))
+    assert probe.critical_dt() <= dt_crit * (1 + 1e-6)  # conservative where marginal contacts are stiffest
     # just inside: bounded, energy goes down
     inside = _perturbed_minimum(minimum3d)
     e0 = inside.get_potential_energy()

@@ -253,3 +253,29 @@ def test_blocked_build_stays_inside_its_buffer(tmp_path):
     )
     res = subprocess.run([sys.executable, "-c", BLOCKED_BUILD], env=env, capture_output=True, text=True)
     assert res.returncode == 0 and res.stdout.strip().endswith("ok"), res.stderr[-2000:]
+
+
+def test_the_list_and_the_forces_do_not_depend_on_the_cell_size():
+    """Each row is in ascending partner order: any cell size gives the same list, and the same forces bit for bit."""
+    from ase_foam import kernels
+
+    for dim, n in ((3, 400), (2, 300)):
+        atoms = random_foam(n, phi=0.8, dim=dim, seed=4)
+        box = box_of(atoms)
+        pos = np.ascontiguousarray(atoms.positions)
+        radii = atoms.arrays["radii"]
+        got = []
+        for cell in (None, 1.5, 3.0, 7.0):
+            nl = VerletList(skin=0.2, cell_size=None if cell is None else cell * radii.mean())
+            nl.build(pos, radii, box)
+            rows = [nl.partners[nl.offsets[i] : nl.offsets[i + 1]] for i in range(n)]
+            assert all(np.all(np.diff(r) > 0) for r in rows)
+            forces = np.zeros((n, 3))
+            status = np.full(2, -1, dtype=np.int64)
+            e = kernels.energy_forces(
+                pos, radii, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, 1.0, forces, status
+            )
+            got.append((nl.offsets.copy(), nl.partners[: nl.n_pairs].copy(), e, forces))
+        for offsets, partners, e, forces in got[1:]:
+            assert np.array_equal(offsets, got[0][0]) and np.array_equal(partners, got[0][1])
+            assert e == got[0][2] and np.array_equal(forces, got[0][3])
