@@ -894,10 +894,8 @@ def compact_stages(flat, stages, n, live, width):
     array of the kept rows, m = len(live). Every row moves to an index no
     later than its own and the copy goes forward, so it never overwrites a
     row still to move. The kept rows go as runs of consecutive rows, each one
-    flat copy (the rows before the first removal, in the first stage, not at
-    all): a loop per row over its ``width`` values took 107 ms at N = 1e6
-    (4 stages, width 3 and 1), a third of a list build, at every removal's
-    compaction.
+    flat copy; the rows before the first removal, in the first stage, do not
+    move at all (about half of them, for the one stage of Euler).
     """
     m = live.shape[0]
     for s in range(stages):

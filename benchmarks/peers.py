@@ -292,22 +292,24 @@ def ripening_window(atoms, steps: int, skin: float | None = None, warm: int = 5)
 
 
 MILLION_STEPS = 100  # the same window of steps at both sizes: the early steps of a fresh foam move fastest
+MILLION_ROUNDS = 3
 MILLION = """
 import sys, json
 import numpy as np
 sys.path.insert(0, {here!r})
 import peers
 from step_parts import relaxed  # random_foam, phi = 0.75, 300 FIRE steps off a random start; cached
-out = {{}}
-for skin in (None, 0.2):
-    for n, repeats in (({small}, 5), ({large}, 1)):
-        atoms = relaxed(n)
-        runs = [peers.ripening_window(atoms, {steps}, skin) for _ in range(repeats)]
-        best = sorted(runs, key=lambda r: r["ns"])[len(runs) // 2]  # the median run
-        out[f"{{n}}/{{skin}}"] = best
+foams = {{n: relaxed(n) for n in ({small}, {large})}}
+rounds = []
+for r in range({rounds}):
+    got = {{}}
+    for skin in (None, 0.2):
+        for n, repeats in (({small}, 5), ({large}, 1)):
+            runs = [peers.ripening_window(foams[n], {steps}, skin) for _ in range(repeats)]
+            got[f"{{n}}/{{skin}}"] = sorted(runs, key=lambda x: x["ns"])[len(runs) // 2]  # the median run
+    rounds.append(got)
 hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0]
-out['peak_rss_mb'] = int(hwm.split()[1]) / 1024
-print(json.dumps(out))
+print(json.dumps({{"rounds": rounds, "peak_rss_mb": int(hwm.split()[1]) / 1024}}))
 """
 
 
@@ -315,30 +317,40 @@ def million(small: int = 10_000, large: int = 1_000_000) -> dict:
     """Goal 6: the ripening Euler step at N = 1e6 against N = 1e4 (same steps of the same protocol), and the peak memory.
 
     Both sizes are timed over the same window of steps (:data:`MILLION_STEPS`
-    after 5), on the dynamics' default skin and on skin = 0.2 (a
-    thicker buffer: fewer rebuilds, which the largest of 1e6 excursions
-    brings sooner, for a longer list); the median of 5 runs at N = 1e4, one
-    run (1e8 bubble-steps) at 1e6.
+    after 5), on the dynamics' default skin and on skin = 0.2 (a thicker
+    buffer: fewer rebuilds, which the largest of 1e6 excursions brings
+    sooner, for a longer list). In each of :data:`MILLION_ROUNDS` rounds the
+    sizes follow each other (the median of 5 runs at N = 1e4, one run of 1e8
+    bubble-steps at 1e6), and the ratio is the median of the rounds' ratios:
+    this host's load comes and goes within minutes.
     """
     import json
     import subprocess
 
-    code = MILLION.format(here=str(Path(__file__).parent), small=small, large=large, steps=MILLION_STEPS)
+    code = MILLION.format(
+        here=str(Path(__file__).parent), small=small, large=large, steps=MILLION_STEPS, rounds=MILLION_ROUNDS
+    )
     env = dict(os.environ, NUMBA_NUM_THREADS="1")  # one thread, as every other row
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
     got = json.loads(res.stdout.strip().splitlines()[-1])
-    small_run, large_run = got[f"{small}/None"], got[f"{large}/None"]
-    thick = {"small": got[f"{small}/0.2"], "large": got[f"{large}/0.2"]}
-    thick["ratio"] = thick["large"]["ns"] / thick["small"]["ns"]
+
+    def summary(skin):
+        rounds = [(r[f"{small}/{skin}"], r[f"{large}/{skin}"]) for r in got["rounds"]]
+        ratios = [b["ns"] / a["ns"] for a, b in rounds]
+        k = int(np.argsort(ratios)[len(ratios) // 2])  # the median round
+        return {"small": rounds[k][0], "large": rounds[k][1], "ratio": ratios[k], "round_ratios": ratios}
+
+    plain, thick = summary(None), summary(0.2)
     return {
         "n_small": small,
         "n_large": large,
         "steps": MILLION_STEPS,
-        "ns_per_bubble_step_small": small_run["ns"],
-        "ns_per_bubble_step_large": large_run["ns"],
-        "ratio": large_run["ns"] / small_run["ns"],
-        "small": small_run,
-        "large": large_run,
+        "ns_per_bubble_step_small": plain["small"]["ns"],
+        "ns_per_bubble_step_large": plain["large"]["ns"],
+        "ratio": plain["ratio"],
+        "round_ratios": plain["round_ratios"],
+        "small": plain["small"],
+        "large": plain["large"],
         "skin_0.2": thick,
         "peak_rss_mb": got["peak_rss_mb"],
     }

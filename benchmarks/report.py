@@ -483,7 +483,10 @@ def history_table(d) -> list[str]:
         return []
     label = "ase_foam Euler step, ripening on"
     out = [
-        "The ripening Euler step (one thread) through this issue's changes, same machine and protocol:",
+        "The ripening Euler step (one thread) through this issue's changes, same machine and protocol (the "
+        "N = 1e6 column: 20 steps at 1e6 against 2000 at 1e4 up to 38aa518, the same 100 steps at both sizes "
+        "from 5f28237 on; the earlier window held one list build in 20 steps and the removals' compaction, "
+        "measured at ~8 ns per bubble-step in it):",
         "",
         "| commit | state of the code | N = 1e4 | N = 1e5 | N = 1e6 (against N = 1e4) |",
         "|---|---|---|---|---|",
@@ -519,12 +522,19 @@ def million_cell(d) -> str:
         return f"{r['rebuilds']} rebuilds, {r['removals']:,} removals"
 
     thick = big["skin_0.2"]
+
+    def rounds(r):
+        got = r.get("round_ratios")
+        return f", the median of {len(got)} rounds' " + " / ".join(f"{x:.2f}" for x in got) if got else ""
+
     return (
         f"{big['ns_per_bubble_step_large']:.0f} against {big['ns_per_bubble_step_small']:.0f} ns "
-        f"({big['ratio']:.2f}x; one thread, the same {big['steps']} steps of a fresh relaxed foam at both sizes: "
+        f"({big['ratio']:.2f}x{rounds(big)}; one thread, the same {big['steps']} steps of a fresh relaxed foam "
+        "at both sizes: "
         f"{counts(big['large'])} at N = 1e6, {counts(big['small'])} at 1e4). With skin = 0.2 instead of the "
         f"default {big['large']['skin']:g}: {thick['large']['ns']:.0f} against {thick['small']['ns']:.0f} ns "
-        f"({thick['ratio']:.2f}x; {counts(thick['large'])} at 1e6). Peak memory {big['peak_rss_mb']:.0f} MB "
+        f"({thick['ratio']:.2f}x{rounds(thick)}; {counts(thick['large'])} at 1e6). Peak memory "
+        f"{big['peak_rss_mb']:.0f} MB "
         f"{where} | {yes(ok)}"
     )
 
