@@ -292,24 +292,40 @@ def ripening_window(atoms, steps: int, skin: float | None = None, warm: int = 5)
 
 
 MILLION_STEPS = 100  # the same window of steps at both sizes: the early steps of a fresh foam move fastest
-MILLION_ROUNDS = 3
+MILLION_ROUNDS = 5
 MILLION = """
 import sys, json
 import numpy as np
 sys.path.insert(0, {here!r})
 import peers
 from step_parts import relaxed  # random_foam, phi = 0.75, 300 FIRE steps off a random start; cached
+import gc
+def peak_mb():
+    hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0]
+    return int(hwm.split()[1]) / 1024
+def reset_peak():  # the high-water mark of one run, not of the process's earlier runs (Linux >= 4.0)
+    try:
+        with open('/proc/self/clear_refs', 'w') as f:
+            f.write('5')
+    except OSError:
+        pass
 foams = {{n: relaxed(n) for n in ({small}, {large})}}
 rounds = []
+peaks = []
 for r in range({rounds}):
     got = {{}}
     for skin in (None, 0.2):
         for n, repeats in (({small}, 5), ({large}, 1)):
-            runs = [peers.ripening_window(foams[n], {steps}, skin) for _ in range(repeats)]
+            runs = []
+            for _ in range(repeats):
+                gc.collect()
+                reset_peak()
+                runs.append(peers.ripening_window(foams[n], {steps}, skin))
+                if n == {large}:
+                    peaks.append(peak_mb())
             got[f"{{n}}/{{skin}}"] = sorted(runs, key=lambda x: x["ns"])[len(runs) // 2]  # the median run
     rounds.append(got)
-hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0]
-print(json.dumps({{"rounds": rounds, "peak_rss_mb": int(hwm.split()[1]) / 1024}}))
+print(json.dumps({{"rounds": rounds, "peak_rss_mb": max(peaks)}}))
 """
 
 
@@ -322,7 +338,9 @@ def million(small: int = 10_000, large: int = 1_000_000) -> dict:
     sooner, for a longer list). In each of :data:`MILLION_ROUNDS` rounds the
     sizes follow each other (the median of 5 runs at N = 1e4, one run of 1e8
     bubble-steps at 1e6), and the ratio is the median of the rounds' ratios:
-    this host's load comes and goes within minutes.
+    this host's load comes and goes within minutes. The peak memory is the
+    largest high-water mark of one N = 1e6 run (the process's own foams
+    included; the mark is reset before each run).
     """
     import json
     import subprocess
