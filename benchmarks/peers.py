@@ -538,12 +538,16 @@ EULER_ROWS = {
 }
 
 
-def euler_rows(atoms, kernel_ns: float) -> list[dict]:
+def euler_rows(atoms, kernel_ns: float, rounds: int = 5) -> list[dict]:
+    """The Euler rows: each variant once per round, alternated (this host's load comes and goes), medians."""
     n = len(atoms)
     steps = max(20, int(2e6 // n))
+    times = {label: [] for label in EULER_ROWS}
+    for _ in range(rounds):
+        for label, (ripening, alpha) in EULER_ROWS.items():
+            times[label].append(euler_step_ns(atoms, ripening, steps, alpha=alpha))
     rows = []
-    for label, (ripening, alpha) in EULER_ROWS.items():
-        ts = [euler_step_ns(atoms, ripening, steps, alpha=alpha) for _ in range(3)]
+    for label, ts in times.items():
         rows.append(
             {
                 "n": n,

@@ -534,8 +534,14 @@ def million_cell(d) -> str:
         f"{counts(big['large'])} at N = 1e6, {counts(big['small'])} at 1e4). With skin = 0.2 instead of the "
         f"default {big['large']['skin']:g}: {thick['large']['ns']:.0f} against {thick['small']['ns']:.0f} ns "
         f"({thick['ratio']:.2f}x{rounds(thick)}; {counts(thick['large'])} at 1e6). Peak memory "
-        f"{big['peak_rss_mb']:.0f} MB "
-        f"{where} | {yes(ok)}"
+        f"{big['peak_rss_mb']:.0f} MB"
+        + (
+            " (the largest high-water mark of one N = 1e6 run, in the process that had made the earlier rounds, "
+            "whose freed memory stays with it; a process making one such run peaked at 883-902 MB) "
+            if "round_ratios" in big
+            else " "
+        )
+        + f"{where} | {yes(ok)}"
     )
 
 
