@@ -601,8 +601,10 @@ def peers_section(lines):
         "1e3), 8e-4 (1e4) and 1e-3 (1e5), with the same list sizes as earlier runs' states (4.36-4.38 "
         "entries per bubble)."
         + (
-            f" {d.get('euler_rows', 'The Euler rows')} (and N = 1e6): `python {d['euler_command'].strip()}` at "
-            f"commit {d.get('euler_commit', '?')}."
+            f" {d.get('euler_rows', 'The Euler rows')}"
+            + (" (and N = 1e6)" if "--million" in d["euler_command"] else "")
+            + f": `python {d['euler_command'].strip()}` at commit {d.get('euler_commit', '?')}, each variant "
+            "once per round over 5 rounds, medians."
             if d.get("euler_command")
             else ""
         ),
@@ -816,8 +818,14 @@ def peers_section(lines):
         "same kernels, calculator and Euler step; FIRE's three passes again) four runs within 15 minutes, "
         "on a host whose load came and went (one round's kernel took 74 ns on one thread, against 44-47), "
         "gave the kernel 1.75x, 1.96x, 1.32x and 1.81x, get_forces 1.78x, 1.92x, 1.83x and 1.82x, FIRE "
-        "1.29x, 1.73x, 1.75x and 1.72x, the Euler step 1.61x, 1.84x, 1.71x and 1.58x; shown above is the "
-        "last.",
+        "1.29x, 1.73x, 1.75x and 1.72x, the Euler step 1.61x, 1.84x, 1.71x and 1.58x. In the twelfth "
+        "session: at ab606f5 (the same kernels, FIRE and Euler step as fcae36b) the kernel 1.73x and 1.86x, "
+        "get_forces 1.48x and 1.84x, FIRE 1.63x and 1.77x, the Euler step 1.76x and 1.68x; at 3ae5845 (the "
+        "list's rows sorted), on a host whose load came and went (a full run's N = 1e3 kernel took 54 ns "
+        "against 33), the kernel 1.54x and 1.91x, get_forces 1.70x and 1.83x, FIRE 1.30x and 1.80x, the "
+        "Euler step 1.58x and 1.80x; shown above is the last. Timed alone, interleaved 1 and 2 threads in "
+        "one process (at c4f4c6a, N = 1e5, 100 steps, four rounds), the Euler step gave 1.82x with removals "
+        "and 1.87x without.",
         step_parts_text(),
         "",
         "",
