@@ -247,44 +247,43 @@ class JaxMD:
 
 
 # ------------------------------------------------------------------ ripening step
-def euler_step_ns(atoms, ripening: bool, steps: int, xi: float = 1e-3, alpha: float = 0.05) -> float:
-    """ns per bubble-step of the paper's explicit Euler (dt = xi / 10), with or without the ripening flux.
-
-    ``alpha = 1e-12`` computes the whole ripening step (fluxes, rate law,
-    radii) while no bubble vanishes: the step's cost without removals.
-    """
-    from ase_foam import BubbleCalculator
-    from ase_foam.dynamics import RipeningDynamics
-
-    a = atoms.copy()
-    a.calc = BubbleCalculator()
-    dyn = RipeningDynamics(a, xi=xi, integrator="euler", ripening=ripening, alpha=alpha, stability="ignore")
-    dyn.run(5)  # compile and warm up
-    t0 = time.perf_counter()
-    dyn.run(steps)
-    return 1e9 * (time.perf_counter() - t0) / (steps * len(a))
-
-
-def ripening_window(atoms, steps: int, skin: float | None = None, warm: int = 5) -> dict:
-    """The paper's Euler (xi = 1e-3, dt = xi / 10, ripening on, alpha = 0.05) over steps ``warm`` .. ``warm + steps``.
-
-    ns per bubble-step of the timed steps, with the list rebuilds and the
-    removals in them. The removals' compaction at the end of the call is in
-    the time, as in any run (once per observer or frame interval).
-    """
+def _timed_euler(atoms, steps: int, ripening: bool = True, alpha: float = 0.05, xi: float = 1e-3, skin=None):
+    """The paper's explicit Euler (dt = xi / 10) on a copy of ``atoms``: 5 steps to compile and warm up, then
+    ``steps`` timed; returns (seconds, the dynamics, (N, rebuilds, removals) before the timed steps)."""
     from ase_foam import BubbleCalculator
     from ase_foam.dynamics import RipeningDynamics
 
     a = atoms.copy()
     a.calc = BubbleCalculator()
     extra = {} if skin is None else {"skin": skin}
-    dyn = RipeningDynamics(a, xi=1e-3, integrator="euler", ripening=True, alpha=0.05, stability="ignore", **extra)
-    dyn.run(warm)  # compile and warm up
-    b0, r0, n0 = dyn.n_rebuilds, len(dyn.removals), len(a)
+    dyn = RipeningDynamics(a, xi=xi, integrator="euler", ripening=ripening, alpha=alpha, stability="ignore", **extra)
+    dyn.run(5)
+    before = (len(a), dyn.n_rebuilds, len(dyn.removals))
     t0 = time.perf_counter()
     dyn.run(steps)
+    return time.perf_counter() - t0, dyn, before
+
+
+def euler_step_ns(atoms, ripening: bool, steps: int, xi: float = 1e-3, alpha: float = 0.05) -> float:
+    """ns per bubble-step of the paper's explicit Euler (dt = xi / 10), with or without the ripening flux.
+
+    ``alpha = 1e-12`` computes the whole ripening step (fluxes, rate law,
+    radii) while no bubble vanishes: the step's cost without removals.
+    """
+    seconds, dyn, _ = _timed_euler(atoms, steps, ripening, alpha, xi)
+    return 1e9 * seconds / (steps * len(dyn.atoms))
+
+
+def ripening_window(atoms, steps: int, skin: float | None = None) -> dict:
+    """The paper's Euler (xi = 1e-3, ripening on, alpha = 0.05) over steps 5 .. 5 + ``steps``.
+
+    ns per bubble-step of the timed steps, with the list rebuilds and the
+    removals in them. The removals' compaction at the end of the call is in
+    the time, as in any run (once per observer or frame interval).
+    """
+    seconds, dyn, (n0, b0, r0) = _timed_euler(atoms, steps, skin=skin)
     return {
-        "ns": 1e9 * (time.perf_counter() - t0) / (steps * n0),
+        "ns": 1e9 * seconds / (steps * n0),
         "rebuilds": dyn.n_rebuilds - b0,
         "removals": len(dyn.removals) - r0,
         "skin": dyn.nl.skin,
@@ -295,7 +294,6 @@ MILLION_STEPS = 100  # the same window of steps at both sizes: the early steps o
 MILLION_ROUNDS = 5
 MILLION = """
 import sys, json
-import numpy as np
 sys.path.insert(0, {here!r})
 import peers
 from step_parts import relaxed  # random_foam, phi = 0.75, 300 FIRE steps off a random start; cached
