@@ -512,20 +512,15 @@ def million_cell(d) -> str:
     commit = d.get("million_commit", d["machine"].get("commit", "?"))
     where = f"(`--million` or `--million-only` at commit {commit})"
     ok = big["ratio"] <= 1.5 and big["peak_rss_mb"] < 2048
-    if "steps" not in big:  # the older protocol: 20 steps at 1e6 against 2000 at 1e4
-        return (
-            f"{big['ns_per_bubble_step_large']:.0f} against {big['ns_per_bubble_step_small']:.0f} ns "
-            f"({big['ratio']:.2f}x, one thread), peak {big['peak_rss_mb']:.0f} MB {where} | {yes(ok)}"
-        )
 
     def counts(r):
         return f"{r['rebuilds']} rebuilds, {r['removals']:,} removals"
 
-    thick = big["skin_0.2"]
-
     def rounds(r):
-        got = r.get("round_ratios")
-        return f", the median of {len(got)} rounds' " + " / ".join(f"{x:.2f}" for x in got) if got else ""
+        got = r["round_ratios"]
+        return f", the median of {len(got)} rounds' " + " / ".join(f"{x:.2f}" for x in got)
+
+    thick = big["skin_0.2"]
 
     return (
         f"{big['ns_per_bubble_step_large']:.0f} against {big['ns_per_bubble_step_small']:.0f} ns "
@@ -534,14 +529,9 @@ def million_cell(d) -> str:
         f"{counts(big['large'])} at N = 1e6, {counts(big['small'])} at 1e4). With skin = 0.2 instead of the "
         f"default {big['large']['skin']:g}: {thick['large']['ns']:.0f} against {thick['small']['ns']:.0f} ns "
         f"({thick['ratio']:.2f}x{rounds(thick)}; {counts(thick['large'])} at 1e6). Peak memory "
-        f"{big['peak_rss_mb']:.0f} MB"
-        + (
-            " (the largest high-water mark of one N = 1e6 run, in the process that had made the earlier rounds, "
-            "whose freed memory stays with it; a process making one such run peaked at 883-902 MB) "
-            if "round_ratios" in big
-            else " "
-        )
-        + f"{where} | {yes(ok)}"
+        f"{big['peak_rss_mb']:.0f} MB (the largest high-water mark of one N = 1e6 run, in the process that had "
+        "made the earlier rounds, whose freed memory stays with it; a process making one such run peaked at "
+        f"883-902 MB) {where} | {yes(ok)}"
     )
 
 
@@ -868,9 +858,7 @@ def step_parts_text() -> str:
 
 
 def compaction_text(small, big) -> str:
-    """The removals' compaction, where step_parts.json has it (from 5f28237 on)."""
-    if "compaction_ns" not in big["removals"]:
-        return ""
+    """The removals' compaction (step_parts.json's, from 5f28237 on)."""
     c_big, c_small = big["removals"], small["removals"]
     return (
         f" After the numba call the vanished bubbles are dropped (the loop's arrays, the list, the Atoms): "
