@@ -8,6 +8,7 @@ between calls and hands plain arrays to the numba loops of
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
@@ -48,11 +49,27 @@ class FoamState:
         return len(self.radii)
 
 
+def l2_cache_bytes(default: int = 1 << 20, cache_dir: str | Path = "/sys/devices/system/cpu/cpu0/cache") -> int:
+    """One core's L2 cache in bytes, read from Linux's sysfs (``default`` where it cannot be read)."""
+    units = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30}
+    try:
+        for index in sorted(Path(cache_dir).glob("index*")):
+            if (index / "level").read_text().strip() == "2" and (index / "type").read_text().strip() != "Instruction":
+                size = (index / "size").read_text().strip()
+                return int(size[:-1]) * units[size[-1]] if size[-1] in units else int(size)
+    except (OSError, ValueError):
+        pass
+    return default
+
+
 # Input order: a foam whose consecutive bubbles are far apart (a file from another code,
-# positions drawn by the user) scatters the pair loop's memory accesses. From this many
-# bubbles on such input is computed in Z-order. Below it the state sits in cache: at N = 1e4
-# scattered input costs the kernel 1.06x, less than the permutation would (1.15x, measured).
-SORT_MIN_BUBBLES = 32768
+# positions drawn by the user) scatters the pair loop's memory accesses. Where the pair loop's
+# state (~80 B per bubble: positions, radii, forces, the list) outgrows one core's L2, such
+# input is computed in Z-order. Measured: with a 512 KB L2 (AMD EPYC), at N = 1e4 scattered
+# input cost get_forces 1.26-1.28x, sorted 1.06x; with the larger L2 of an Intel Xeon it cost
+# 1.06x at N = 1e4, less than the permutation then did (docs/benchmarks.md).
+STATE_BYTES_PER_BUBBLE = 80
+SORT_MIN_BUBBLES = max(4096, l2_cache_bytes() // STATE_BYTES_PER_BUBBLE)
 SORT_SPREAD = 8.0  # median distance of consecutive bubbles, in mean radii, beyond which to sort
 
 

@@ -129,6 +129,7 @@ MAX_BLOCKS = 64
 # A permutation of N >= SORT_MIN_BUBBLES rows (scattered input, see the calculator) gathers and
 # scatters rows at random: asking for the row PERMUTE_AHEAD ahead takes 10-20% off each at N = 1e5-1e6.
 PERMUTE_AHEAD = 16
+GATHER_ROWS = 1024  # rows per chunk of the calculator's gather of sorted rows (24 KB: in L1)
 
 
 @njit(cache=True, nogil=True)
@@ -649,15 +650,28 @@ def _moved_rows(new, snap, work, order, dim, r_new, r_old, z_new, z_old, k0, k1,
     if rows_are_copy(order, dim):
         # sorted 3D rows: ``work`` is the copy, compared and refilled in row order (the caller refills ``snap``
         # from it when that is read): one random gather instead of a pass over the user's rows and a gather
+        # GATHER_ROWS rows at a time: the gather alone into a buffer in L1, then the checks and the copy as
+        # one flat run, which vectorises (a gather loop that also made the checks: 5.3 against 2.9 ns per
+        # row at N = 1e4-1e5, measured)
         last = order.shape[0] - 1
-        for k in range(k0, k1):
-            prefetch_row(new, order[min(k + PERMUTE_AHEAD, last)])
-            u = order[k]
-            for c in range(3):
-                x = new[u, c]
-                step = max(step, _magnitude(x - work[k, c]))
+        buf = np.empty(3 * GATHER_ROWS)
+        flat_work = work.reshape(-1)
+        for c0 in range(k0, k1, GATHER_ROWS):
+            c1 = min(k1, c0 + GATHER_ROWS)
+            for k in range(c0, c1):
+                prefetch_row(new, order[min(k + PERMUTE_AHEAD, last)])
+                u = order[k]
+                b = 3 * (k - c0)
+                buf[b] = new[u, 0]
+                buf[b + 1] = new[u, 1]
+                buf[b + 2] = new[u, 2]
+            rows = flat_work[3 * c0 : 3 * c1]
+            for q in range(3 * (c1 - c0)):
+                w = np.uint64(q)
+                x = buf[w]
+                step = max(step, _magnitude(x - rows[w]))
                 size = max(size, _magnitude(x))
-                work[k, c] = x
+                rows[w] = x
     else:
         step, size = _copy_flat(new, snap, k0, k1, step, size)
     if work.shape[0] > 0 and not rows_are_copy(order, dim):  # 2D: the kernels' rows have z = 0
@@ -868,6 +882,14 @@ def refresh(pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, 
 def take_rows(src, order, out):
     """out[k] = src[order[k]] for an (N, c) ``src`` (a foam into an internal order)."""
     last = order.shape[0] - 1
+    if src.shape[1] == 3:  # positions, forces: a row's three copies written out (a loop over c: 2-2.5x slower)
+        for k in range(order.shape[0]):
+            prefetch_row(src, order[min(k + PERMUTE_AHEAD, last)])
+            i = order[k]
+            out[k, 0] = src[i, 0]
+            out[k, 1] = src[i, 1]
+            out[k, 2] = src[i, 2]
+        return
     for k in range(order.shape[0]):
         prefetch_row(src, order[min(k + PERMUTE_AHEAD, last)])
         i = order[k]
@@ -879,6 +901,14 @@ def take_rows(src, order, out):
 def put_rows(src, order, out):
     """out[order[k]] = src[k] for an (N, c) ``src`` (per-bubble results back into the user's order)."""
     last = order.shape[0] - 1
+    if src.shape[1] == 3:  # as in take_rows
+        for k in range(order.shape[0]):
+            prefetch_row(out, order[min(k + PERMUTE_AHEAD, last)])
+            i = order[k]
+            out[i, 0] = src[k, 0]
+            out[i, 1] = src[k, 1]
+            out[i, 2] = src[k, 2]
+        return
     for k in range(order.shape[0]):
         prefetch_row(out, order[min(k + PERMUTE_AHEAD, last)])
         i = order[k]

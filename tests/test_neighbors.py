@@ -279,3 +279,36 @@ def test_the_list_and_the_forces_do_not_depend_on_the_cell_size():
         for offsets, partners, e, forces in got[1:]:
             assert np.array_equal(offsets, got[0][0]) and np.array_equal(partners, got[0][1])
             assert e == got[0][2] and np.array_equal(forces, got[0][3])
+
+
+@pytest.mark.parametrize("width", [1, 3, 4])
+def test_take_and_put_rows_are_fancy_indexing(width):
+    from ase_foam.neighbors import put_rows, take_rows
+
+    rng = np.random.default_rng(4)
+    src = rng.standard_normal((500, width))
+    order = rng.permutation(500)
+    out = np.empty_like(src)
+    take_rows(src, order, out)
+    np.testing.assert_array_equal(out, src[order])
+    back = np.empty_like(src)
+    put_rows(out, order, back)
+    np.testing.assert_array_equal(back, src)
+
+
+def test_the_l2_size_is_read_from_sysfs_and_defaults_where_it_cannot_be(tmp_path):
+    from ase_foam.calculator import l2_cache_bytes
+
+    for name, level, kind, size in [("index0", 1, "Data", "32K"), ("index1", 1, "Instruction", "32K"),
+                                    ("index2", 2, "Unified", "512K"), ("index3", 3, "Unified", "32768K")]:  # fmt: skip
+        d = tmp_path / name
+        d.mkdir()
+        (d / "level").write_text(f"{level}\n")
+        (d / "type").write_text(f"{kind}\n")
+        (d / "size").write_text(f"{size}\n")
+    assert l2_cache_bytes(cache_dir=tmp_path) == 512 * 1024
+    (tmp_path / "index2" / "size").write_text("2M\n")
+    assert l2_cache_bytes(cache_dir=tmp_path) == 2 << 20
+    assert l2_cache_bytes(default=123, cache_dir=tmp_path / "none") == 123
+    (tmp_path / "index2" / "size").write_text("garbled\n")
+    assert l2_cache_bytes(default=7, cache_dir=tmp_path) == 7
