@@ -83,6 +83,31 @@ def scattered_order(st: FoamState) -> bool:
     return bool(np.median(gap) > SORT_SPREAD * float(st.radii.mean()))
 
 
+def z_order_in_place(atoms: Atoms) -> bool:
+    """Put a foam in scattered order (:func:`scattered_order`) in Z-order, in place; True if it was.
+
+    For a run that owns its foam (the ripening dynamics, which also drops
+    vanished bubbles from it): its pair loops then read and write memory
+    locally, 1.3-2x faster than on scattered input at N = 1e4-1e5
+    (docs/benchmarks.md). A foam without ids gets them first, in its own
+    order (``tags = 0, 1, ...``), and every per-bubble array, ids included,
+    goes with its bubble; ``info['volumes']`` too.
+    """
+    st = foam_state(atoms)
+    if not scattered_order(st):
+        return False
+    order = morton_order(st.positions @ st.box.Hinv, st.box.dim)
+    tags = atoms.get_tags()
+    if np.all(tags == tags[0]):
+        atoms.set_tags(np.arange(len(atoms)))
+    for name in list(atoms.arrays):
+        atoms.arrays[name] = atoms.arrays[name][order]
+    volumes = atoms.info.get("volumes")
+    if volumes is not None and len(volumes) == len(order):
+        atoms.info["volumes"] = np.asarray(volumes)[order]
+    return True
+
+
 _BOX_CACHE: dict[tuple[bytes, int], Box] = {}
 
 

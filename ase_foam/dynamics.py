@@ -42,7 +42,7 @@ from ase.md.md import MolecularDynamics
 
 from . import integrators as I  # noqa: N812
 from . import kernels
-from .calculator import BubbleCalculator, foam_state, raise_if_coincident
+from .calculator import BubbleCalculator, foam_state, raise_if_coincident, z_order_in_place
 from .geometry import (
     RADII,
     STOP_REASON,
@@ -93,7 +93,11 @@ class RipeningDynamics(StopReason, MolecularDynamics):
     atoms : ase.Atoms
         The foam (radii in ``arrays['radii']``, ids in ``tags``). Its
         BubbleCalculator is used (one is attached if missing). Positions are
-        never wrapped.
+        never wrapped. The run owns the foam: vanished bubbles are dropped
+        from it, and a foam handed over in scattered order (a file from
+        another code; :func:`ase_foam.calculator.scattered_order`) is first
+        put in Z-order, in place, ids going with their bubbles
+        (:func:`ase_foam.calculator.z_order_in_place`).
     xi : float
         Viscous damping factor xi > 0 (units of eps * time / length^2). For the
         quasistatic limit xi = 0 use :class:`QuasistaticRipening`.
@@ -199,6 +203,8 @@ class RipeningDynamics(StopReason, MolecularDynamics):
             _log.info("integrator='auto' chose %s (dt=%s): %s", integrator, dt, self.auto_choice.reason)
         self._validate(xi, alpha, b_mf, dt, integrator, rtol, stability, max_disp, frame_dt, loginterval, properties)
         refuse_constraints(atoms, "RipeningDynamics")
+        if z_order_in_place(atoms):
+            _log.info("the foam's %d bubbles were in scattered order: put in Z-order (ids in tags unchanged)", len(atoms))
         self.xi = float(xi)
         self.alpha = float(alpha)
         self.b_mf = float(b_mf)

@@ -23,7 +23,8 @@ Rows (all: energy + forces with the neighbour list reused, ns per bubble):
   random order (as a file from another code may hand them over);
 * ``ase_foam Euler step, ripening on / off``: one step of the paper's explicit
   Euler (dt = xi / 10, xi = 1e-3), everything included (forces, fluxes,
-  update, list bookkeeping);
+  update, list bookkeeping); ``shuffled input``: the same run handed the
+  shuffled foam (which the dynamics puts in Z-order first);
 * ``LAMMPS harmonic/cut, 64 types``: the fast approximate peer. Radii are
   binned into 64 quantile types, each type pair gets ``K = eps / (2 s^2)`` and
   cutoff ``s = a_I + a_J`` of the bin means, ``neighbor multi`` (per-type
@@ -529,10 +530,11 @@ def bench(n: int, rounds: int, with_jax: bool, with_lepton: bool) -> list[dict]:
     return rows
 
 
-EULER_ROWS = {
-    "ase_foam Euler step, ripening off": (False, 0.05),
-    "ase_foam Euler step, ripening on, no removals": (True, 1e-12),
-    "ase_foam Euler step, ripening on": (True, 0.05),
+EULER_ROWS = {  # label: (ripening, alpha, the foam handed over in a random order)
+    "ase_foam Euler step, ripening off": (False, 0.05, False),
+    "ase_foam Euler step, ripening on, no removals": (True, 1e-12, False),
+    "ase_foam Euler step, ripening on": (True, 0.05, False),
+    "ase_foam Euler step, ripening on, shuffled input": (True, 0.05, True),
 }
 
 
@@ -541,9 +543,10 @@ def euler_rows(atoms, kernel_ns: float, rounds: int = 5) -> list[dict]:
     n = len(atoms)
     steps = max(20, int(2e6 // n))
     times = {label: [] for label in EULER_ROWS}
+    shuffled = atoms[np.random.default_rng(1).permutation(n)]  # as the kernel rows' shuffled input
     for _ in range(rounds):
-        for label, (ripening, alpha) in EULER_ROWS.items():
-            times[label].append(euler_step_ns(atoms, ripening, steps, alpha=alpha))
+        for label, (ripening, alpha, scattered) in EULER_ROWS.items():
+            times[label].append(euler_step_ns(shuffled if scattered else atoms, ripening, steps, alpha=alpha))
     rows = []
     for label, ts in times.items():
         rows.append(
@@ -651,7 +654,17 @@ def main() -> None:
                 flush=True,
             )
         rows.extend(got)
-        payload = {"machine": machine(), "skin": SKIN, "types": N_TYPES, "rows": rows, "command": " ".join(sys.argv)}
+        from ase_foam.calculator import SORT_MIN_BUBBLES, l2_cache_bytes
+
+        payload = {
+            "machine": machine(),
+            "skin": SKIN,
+            "types": N_TYPES,
+            "rows": rows,
+            "command": " ".join(sys.argv),
+            "l2_bytes": l2_cache_bytes(),
+            "sort_min_bubbles": SORT_MIN_BUBBLES,
+        }
         write_json("peers.json", payload | extra)
     if args.million:
         add_million(extra)

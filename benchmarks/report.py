@@ -557,6 +557,69 @@ def th_cmd(d) -> str:
     return d.get("threads_command", "benchmarks/peers.py --threads-only").strip()
 
 
+MACHINE_RUNS = [  # the same measures on each machine the peers ran on: (column, file)
+    ("Intel Xeon (AVX-512), code of 3ae5845-43a073a", "peers_intel_xeon.json"),
+    ("AMD EPYC (Zen 3, AVX2), code of ed97849", "peers_amd_epyc_ed97849.json"),
+]
+
+
+def machines_table(now: dict) -> list[str]:
+    """Key measures of the peers runs side by side, one column per machine run, the current run last."""
+    runs = [(label, load(name)) for label, name in MACHINE_RUNS]
+    runs = [(label, d) for label, d in runs if d] + [(f"{now['machine']['cpu']}, this run", now)]
+    if len(runs) < 2:
+        return []
+
+    def row_of(d, n, code):
+        return next((r for r in d["rows"] if r["n"] == n and r["code"] == code), None)
+
+    def ns(n, code):
+        return lambda d: (lambda r: "-" if r is None else f"{r['ns_per_bubble']:.3g} ns")(row_of(d, n, code))
+
+    def vs(n, code, base):
+        def cell(d):
+            a, b = row_of(d, n, code), row_of(d, n, base)
+            if a is None or b is None:
+                return "-"
+            if base == "ase_foam kernel":  # the median of the rounds' ratios, as in the table below
+                return f"{a['time_vs_ase_foam_kernel']:.2f}x"
+            return f"{a['ns_per_bubble'] / b['ns_per_bubble']:.2f}x"
+
+        return cell
+
+    measures = []
+    for n in (1000, 10_000, 100_000):
+        k = short_n(n)
+        measures += [
+            (f"kernel, N = {k}", ns(n, "ase_foam kernel")),
+            (f"1. LAMMPS harmonic/cut / kernel, N = {k}", vs(n, "LAMMPS harmonic/cut, 64 types", "ase_foam kernel")),
+            (f"3. get_forces / kernel, N = {k}", vs(n, "ase_foam get_forces", "ase_foam kernel")),
+            (
+                f"4. get_forces shuffled / Z-ordered, N = {k}",
+                vs(n, "ase_foam get_forces, shuffled input", "ase_foam get_forces"),
+            ),
+        ]
+    measures += [
+        ("2. Euler step, ripening on, N = 1e4", ns(10_000, "ase_foam Euler step, ripening on")),
+        (
+            "6. Euler step N = 1e6 / 1e4",
+            lambda d: f"{d['million']['ratio']:.2f}x" if d.get("million") else "-",
+        ),
+    ]
+    out = [
+        "The machine changed between sessions: the goals were set, and the prose below was measured, on an "
+        "Intel Xeon with AVX-512; this run is on an AMD EPYC (Zen 3: AVX2, 512 KB L2 per core, 32 MB L3), "
+        "where the arithmetic vectorises half as wide and a foam of N = 1e4 no longer fits in one core's L2. "
+        "The same measures on each machine (ns per bubble; ratios within each run):",
+        "",
+        "| measure | " + " | ".join(label for label, _ in runs) + " |",
+        "|---|" + "---|" * len(runs),
+    ]
+    for label, cell in measures:
+        out.append(f"| {label} | " + " | ".join(cell(d) for _, d in runs) + " |")
+    return out + [""]
+
+
 def peers_section(lines):
     d = load("peers.json")
     if not d:
@@ -574,6 +637,7 @@ def peers_section(lines):
         "ase_foam Euler step, ripening off",
         "ase_foam Euler step, ripening on, no removals",
         "ase_foam Euler step, ripening on",
+        "ase_foam Euler step, ripening on, shuffled input",
     ]
     get = {(r["n"], r["code"]): r for r in rows}
     m = d["machine"]
@@ -599,6 +663,7 @@ def peers_section(lines):
             else ""
         ),
         "",
+        *machines_table(d),
         "| code | " + " | ".join(f"N = {n:,}" for n in sizes) + " | forces vs ours (max dF / max F) |",
         "|---|" + "---|" * len(sizes) + "---|",
     ]
@@ -636,6 +701,13 @@ def peers_section(lines):
     euler = get.get((10_000, "ase_foam Euler step, ripening on"))
     euler_off = get.get((10_000, "ase_foam Euler step, ripening off"))
     euler_flux = get.get((10_000, "ase_foam Euler step, ripening on, no removals"))
+    plain_euler = "ase_foam Euler step, ripening on"
+    shuffled_euler = "ase_foam Euler step, ripening on, shuffled input"
+    euler_order = {
+        n: get[(n, shuffled_euler)]["ns_per_bubble"] / get[(n, plain_euler)]["ns_per_bubble"]
+        for n in sizes
+        if (n, shuffled_euler) in get and (n, plain_euler) in get
+    }
 
     def span(values):
         v = [x for x in values.values() if x is not None]
@@ -675,8 +747,23 @@ def peers_section(lines):
         f"| 3. `get_forces` within 1.2x of the kernel at N >= 1e3 | {span(tax)} | "
         f"{yes(all(v is not None and v <= 1.2 for v in tax.values()))} |",
         f"| 4. any input order within 1.1x of the best | `get_forces` on shuffled input {span(order)} of the same "
-        "foam in Z-order (scattered input of N >= 32768 is computed in Z-order and answered in its own) | "
-        f"{yes(all(v is not None and v <= 1.1 for v in order.values()))} |",
+        "foam in Z-order (scattered input is computed in Z-order and answered in its own order once the pair "
+        "loop's state outgrows one core's L2"
+        + (
+            f": from N = {d['sort_min_bubbles']:,} on this machine's {d['l2_bytes'] // 1024} KB"
+            if d.get("sort_min_bubbles")
+            else ""
+        )
+        + "; the dynamics puts such a foam in Z-order first"
+        + (
+            ": its Euler step on the shuffled foam "
+            + ", ".join(f"{v:.2f}x at N = {short_n(n)}" for n, v in euler_order.items())
+            + " of the ordered foam's"
+            if euler_order
+            else ""
+        )
+        + ") | "
+        f"{yes(all(v is not None and v <= 1.1 for v in list(order.values()) + list(euler_order.values())))} |",
         threads_row(d),
         "| 6. N = 1e6 ripening step within 1.5x of N = 1e4, memory under 2 GB | " + million_cell(d) + " |",
         "",
@@ -761,13 +848,24 @@ def peers_section(lines):
         "~65 ns per array: ~0.4 us of the 1.4 saved); the kernel's prefetch from N = 5e4 on: no change at 1e5 "
         "through ASE; the pass inlined into the kernel's chunk loop (with signed indices its loops then did not vectorise) or made "
         "from an outer loop of row segments (the plain kernel, which FIRE and the dynamics call, cost 1-3% more).",
-        "* **4 (input order):** scattered input (consecutive bubbles more than 8 mean radii apart, N >= 32768) is "
-        "computed in Z-order and answered in the user's order; the permutation costs a gather of the positions "
+        "* **4 (input order):** scattered input (consecutive bubbles more than 8 mean radii apart) is "
+        "computed in Z-order and answered in the user's order once the pair loop's state (~80 B per bubble) "
+        "outgrows one core's L2, read from Linux's sysfs (N >= 6,553 with the AMD EPYC's 512 KB; a fixed N >= "
+        "32768 until ed97849, set on the Intel Xeon, where scattered input at N = 1e4 cost the kernel only "
+        "1.06x). On the AMD EPYC at ed97849 shuffled input cost get_forces 1.26-1.31x at N = 1e4; sorted, with "
+        "the faster permutations below, 1.05-1.08x (interleaved runs in one process). The permutations: the "
+        "sorted rows' gather is made 1024 rows at a time into a buffer in L1, then checked against the copy "
+        "as one flat run that vectorises (5.3 -> 2.9 ns per row at N = 1e4-1e5, measured alone), and the "
+        "forces' scatter writes a row's three values out instead of a loop over columns (3.3 -> 2.9 ns per "
+        "row at N = 1e4, 6.6 -> 2.9 at 1e5). The ripening dynamics owns its foam (it drops vanished bubbles "
+        "from it) and puts a scattered one in Z-order in place first, ids in tags going with their bubbles: "
+        "its Euler step on shuffled input at N = 1e4 went from 1.31x the ordered foam's to within noise "
+        "(0.94-0.99x, three alternated runs). FIRE, as an ASE optimiser, keeps the user's order (atoms[i] "
+        "stays bubble i). The permutation costs a gather of the positions "
         "and a scatter of the forces per call, random accesses both. In 3D the gather is also the comparison "
         "with the calculator's copy, which the call keeps in the kernels' row order alone (`calc.atoms` is "
         "refilled from it when read): the user's rows are read once, not copied and then gathered (at N = 1e5 "
-        "1.18-1.43x -> 1.08-1.12x in an interleaved A/B). FIRE and the dynamics take the user's "
-        "order as it is (the builders hand over Z-ordered foams). The kernel that makes the pass as it goes "
+        "1.18-1.43x -> 1.08-1.12x in an interleaved A/B). The kernel that makes the pass as it goes "
         "(goal 3) does not serve scattered 3D input: its kernel reads the sorted rows, which the gather must "
         "fill first (a partner may be any row, through the periodic wrap of the Z-order), so at N = 1e5 the "
         "ratio grew as the Z-ordered call got faster (its own time is unchanged). Measured and not adopted "

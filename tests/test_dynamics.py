@@ -162,6 +162,33 @@ def test_volume_conserved_with_removals_and_ids_stable(minimum2d):
     assert times == sorted(times) and all(0 < t <= 8.0 for t in times)
 
 
+@pytest.mark.parametrize("with_ids", [True, False], ids=["tags", "no-tags"])
+def test_scattered_input_is_put_in_z_order_and_runs_as_the_ordered_foam(with_ids, minimum3d, monkeypatch):
+    import ase_foam.calculator as calc_mod
+
+    monkeypatch.setattr(calc_mod, "SORT_MIN_BUBBLES", 100)  # the small foam counts as large
+    ordered = fresh(minimum3d)
+    ordered.set_tags(np.arange(len(ordered)))
+    perm = np.random.default_rng(5).permutation(len(ordered))
+    shuffled = ordered[perm]
+    if not with_ids:
+        shuffled.set_tags(0)  # ids are given in the order handed over: 0, 1, ... = perm's positions
+    ids_of_input = shuffled.get_tags().copy() if with_ids else np.arange(len(shuffled))
+    input_positions = {int(t): p.copy() for t, p in zip(ids_of_input, shuffled.positions, strict=True)}
+    dyn = RipeningDynamics(shuffled, xi=0.05, alpha=0.05)
+    assert not calc_mod.scattered_order(calc_mod.foam_state(shuffled))  # now in Z-order
+    for t, p in zip(shuffled.get_tags(), shuffled.positions, strict=True):  # each id kept its own bubble
+        np.testing.assert_array_equal(p, input_positions[int(t)])
+    ref = RipeningDynamics(ordered, xi=0.05, alpha=0.05)
+    dyn.run(200)
+    ref.run(200)
+    ids = shuffled.get_tags() if with_ids else perm[shuffled.get_tags()]  # the ordered foam's ids
+    by_id = np.argsort(ids)
+    assert np.array_equal(ids[by_id], ordered.get_tags())
+    np.testing.assert_allclose(shuffled.positions[by_id], ordered.positions, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(shuffled.arrays["radii"][by_id], ordered.arrays["radii"], rtol=0, atol=1e-12)
+
+
 def test_ripening_off_keeps_radii(minimum3d):
     atoms = fresh(minimum3d)
     a0 = atoms.arrays["radii"].copy()

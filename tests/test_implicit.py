@@ -111,18 +111,22 @@ def test_deterministic(minimum3d, order):
     assert np.array_equal(a.positions, b.positions)
 
 
-def test_bdf2_is_more_accurate_than_backward_euler_in_fewer_steps(minimum3d):
-    xi, t = 1e-3, 1.0
+def test_bdf2_meets_the_tolerance_in_fewer_steps_than_backward_euler(minimum3d):
+    # atol bounds each sub-step's local error, not the run's: at the same atol which method ends nearer
+    # the reference depends on the foam (seeds 41-43, atol 3e-4 and 1e-4: either, by up to 2x, and the
+    # FIRE minimum of seed 41 differs at round-off between an AVX-512 and an AVX2 machine). What holds on
+    # every one: BDF2 takes 25-38% fewer sub-steps, and both end within 0.3-0.95 atol (rms) of the reference.
+    xi, t, atol = 1e-3, 1.0, 3e-4
     ref = fresh(minimum3d)
     RipeningDynamics(ref, xi=xi, integrator="euler", dt=xi / 20).run_until(t)
     out = {}
     for order in (1, 2):
         a = fresh(minimum3d)
-        dyn = ImplicitRipening(a, xi=xi, atol=3e-4, order=order)
+        dyn = ImplicitRipening(a, xi=xi, atol=atol, order=order)
         dyn.run_until(t)
         out[order] = (rms(a, ref), dyn.n_substeps + dyn.n_rejected)
-    assert out[2][0] < out[1][0]
-    assert out[2][1] < out[1][1]
+    assert out[2][1] < 0.85 * out[1][1]
+    assert out[1][0] < 1.5 * atol and out[2][0] < 1.5 * atol
 
 
 def test_bdf2_resume_without_its_side_file_restarts_the_history(minimum3d, tmp_path):
