@@ -204,7 +204,9 @@ class RipeningDynamics(StopReason, MolecularDynamics):
         self._validate(xi, alpha, b_mf, dt, integrator, rtol, stability, max_disp, frame_dt, loginterval, properties)
         refuse_constraints(atoms, "RipeningDynamics")
         if z_order_in_place(atoms):
-            _log.info("the foam's %d bubbles were in scattered order: put in Z-order (ids in tags unchanged)", len(atoms))
+            _log.info(
+                "the foam's %d bubbles were in scattered order: put in Z-order (ids in tags unchanged)", len(atoms)
+            )
         self.xi = float(xi)
         self.alpha = float(alpha)
         self.b_mf = float(b_mf)
