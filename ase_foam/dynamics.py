@@ -682,13 +682,18 @@ class RipeningDynamics(StopReason, MolecularDynamics):
         keep = self.vol > 0.0
         n = len(keep)
         live = np.flatnonzero(keep)
-        self.nl.drop(keep)
+        self.nl.drop(keep, live)
         # the loop's own arrays shrink in place (new ones cost their page faults: ~5 ms per 24 MB at N = 1e6)
         self.pos = kept_rows(self.pos, live)
         self.vol = kept_rows(self.vol, live)
         self.radii = kept_rows(self.radii, live)
         self.ids = kept_rows(self.ids, live)
-        del self.atoms[gone.tolist()]
+        # and so do the Atoms' arrays: what `del atoms[gone]` does (the run refuses constraints, the only
+        # other thing it renumbers) without its new arrays (34 of the compaction's 121 ms at N = 1e6)
+        arrays = self.atoms.arrays
+        for name in list(arrays):
+            a = arrays[name]
+            arrays[name] = kept_rows(a, live) if a.dtype.kind in "biuf" else a[live]
         self._sync_atoms()
         # The stage slopes and scratch shrink in place: a fresh zeroed set of them (up to 4 stages of
         # slopes) cost ~20 ms per call at N = 1e5, more than 20 Euler steps, paid at every

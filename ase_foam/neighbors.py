@@ -1069,11 +1069,14 @@ class VerletList:
             return True
         return max_pair_excursion(positions, radii, self.ref_positions, self.ref_radii) > self._r_buffer[0]
 
-    def drop(self, keep: np.ndarray) -> None:
-        """Remove the bubbles where ``keep`` is False (vanished ones), without a rebuild."""
+    def drop(self, keep: np.ndarray, live: np.ndarray | None = None) -> None:
+        """Remove the bubbles where ``keep`` is False (vanished ones), without a rebuild.
+
+        ``live``: ``np.flatnonzero(keep)``, where the caller has it already.
+        """
         keep = np.ascontiguousarray(keep, dtype=np.bool_)
         self.offsets, self.partners, self.n_pairs = drop_bubbles(self.offsets, self.partners, keep)
-        live = np.flatnonzero(keep)
+        live = np.flatnonzero(keep) if live is None else live
         self.ref_positions = kept_rows(self.ref_positions, live)
         self.ref_radii = kept_rows(self.ref_radii, live)
 

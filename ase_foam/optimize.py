@@ -57,9 +57,10 @@ from ase.optimize.optimize import DEFAULT_MAX_STEPS, Optimizer
 from numba import njit
 
 from . import kernels
-from .calculator import BubbleCalculator, raise_if_coincident
+from .build import morton_order
+from .calculator import BubbleCalculator, foam_state, raise_if_coincident, scattered_order
 from .geometry import check_minimum_image
-from .neighbors import max_image_contacts, n_blocks, rebuild
+from .neighbors import VerletList, max_image_contacts, n_blocks, put_rows, rebuild, take_rows
 from .threads import using_threads
 from .vectors import axpby_blocks, force_sums, kick, max_norm2_rows, max_norm_blocks, mix_move
 
@@ -263,7 +264,9 @@ class FIRE(Optimizer):
     ----------
     atoms : ase.Atoms
         The foam (or any ASE Atoms / filter: the generic path works with any
-        calculator). Bubbles have unit mass.
+        calculator). Bubbles have unit mass. Its order is kept (``atoms[i]``
+        stays bubble ``i``); a foam in scattered order is stepped on a
+        Z-ordered copy and handed back at each observer or log call.
     variant : {"fire2", "fire"}
         FIRE 2.0 (default) or the original FIRE of Bitzek et al.
     dt : float
@@ -603,16 +606,33 @@ class FIRE(Optimizer):
         calc: BubbleCalculator = atoms.calc
         self.fmax = fmax
         self.max_steps = self.nsteps + steps
-        st = calc.state(atoms)
-        nl = calc.nl
+        st = foam_state(atoms)
         n = st.n
-        pos = st.positions.copy()
-        radii = st.radii
         box = st.box
         if self.v is None or self.v.shape != (3 * n,):
             self.v = np.zeros(3 * n)
-        vel = self.v.reshape(n, 3)
-        forces = atoms.get_forces().copy()
+        # Scattered input (a file from another code) runs in Z-order, with a list of its own, and is handed
+        # back in the user's order at each sync (positions, forces, velocities): atoms[i] stays bubble i, as
+        # an ASE optimiser must keep it, and the steps read memory locally (1.3-2x at N = 1e4-1e5).
+        order = morton_order(st.positions @ box.Hinv, box.dim) if scattered_order(st) else None
+        if order is None:
+            st = calc.state(atoms)
+            nl = calc.nl
+            pos = st.positions.copy()
+            radii = st.radii
+            vel = self.v.reshape(n, 3)
+            forces = atoms.get_forces().copy()
+        else:
+            pos = np.empty((n, 3))
+            take_rows(st.positions, order, pos)
+            radii = np.ascontiguousarray(st.radii[order])
+            nl = VerletList(calc.nl.skin, calc.nl.cell_size)
+            nl.build(pos, radii, box)
+            vel = np.empty((n, 3))
+            take_rows(self.v.reshape(n, 3), order, vel)
+            forces = np.empty((n, 3))
+            take_rows(atoms.get_forces(), order, forces)
+        self._order = order
         fstate = np.array([self.dt, self.alpha, atoms.get_potential_energy()])
         istate = np.array([self.n_positive, self.n_negative, self.iteration, self.n_uphill], dtype=np.int64)
         params = self._params_array()
@@ -671,12 +691,15 @@ class FIRE(Optimizer):
             self.n_builds += builds
             self.dt, self.alpha = float(fstate[0]), float(fstate[1])
             self.n_positive, self.n_negative, self.iteration, self.n_uphill = (int(x) for x in istate)
-            self._sync(atoms, calc, pos, forces, energy)
+            user_forces = self._sync(atoms, calc, pos, forces, energy, vel)
             if stop == COINCIDENT:
-                raise_if_coincident(status, pos)
+                if order is not None:
+                    status[:] = np.where(status >= 0, order[status], status)
+                raise_if_coincident(status, atoms.positions)
             if stop == MULTIPLE:
                 self.stop_reason = REASONS[stop]
-                check_minimum_image(radii, box, positions=pos)  # raises MinimumImageError, naming the pair
+                # raises MinimumImageError, naming the pair
+                check_minimum_image(atoms.arrays["radii"], box, positions=atoms.positions)
             if stop == NONFINITE:
                 raise FloatingPointError(
                     f"FIRE produced a non-finite energy after {self.nsteps + done} steps (dt={self.dt:g}); "
@@ -684,7 +707,7 @@ class FIRE(Optimizer):
                 )
             self.nsteps += done
             if done:
-                self.log(-forces.ravel())
+                self.log(-user_forces.ravel())
                 self.call_observers()
             if stop != RUNNING:
                 self.stop_reason = REASONS[stop]
@@ -697,8 +720,19 @@ class FIRE(Optimizer):
             if yield_every_step:
                 yield False
 
-    def _sync(self, atoms: Atoms, calc: BubbleCalculator, pos, forces, energy) -> None:
-        """Write the fast-path state back so ASE sees consistent atoms and results."""
-        atoms.positions[:] = pos
+    def _sync(self, atoms: Atoms, calc: BubbleCalculator, pos, forces, energy, vel) -> np.ndarray:
+        """Write the fast-path state back so ASE sees consistent atoms and results; returns the forces as
+        the user sees them (in the user's order where the steps ran in Z-order)."""
+        order = self._order
+        if order is None:
+            atoms.positions[:] = pos
+            forces = forces.copy()
+        else:
+            put_rows(pos, order, atoms.positions)
+            user = np.empty_like(forces)
+            put_rows(forces, order, user)
+            forces = user
+            put_rows(vel, order, self.v.reshape(-1, 3))
         calc.atoms = atoms.copy()
-        calc.results = {"energy": float(energy), "free_energy": float(energy), "forces": forces.copy()}
+        calc.results = {"energy": float(energy), "free_energy": float(energy), "forces": forces}
+        return forces

@@ -49,7 +49,7 @@ from ase.calculators.singlepoint import SinglePointCalculator
 from ase.md.md import MolecularDynamics
 
 from . import kernels
-from .calculator import BubbleCalculator, FoamState, foam_state, raise_if_coincident
+from .calculator import BubbleCalculator, FoamState, foam_state, raise_if_coincident, z_order_in_place
 from .geometry import (
     RADII,
     STOP_REASON,
@@ -87,7 +87,10 @@ class QuasistaticRipening(StopReason, MolecularDynamics):
     Parameters
     ----------
     atoms : ase.Atoms
-        The foam; relaxed to its nearest minimum before the first step.
+        The foam; relaxed to its nearest minimum before the first step. The
+        run owns it: vanished bubbles are dropped from it, and a foam in
+        scattered order is first put in Z-order in place, ids (tags) going
+        with their bubbles (:func:`ase_foam.calculator.z_order_in_place`).
     dt : float
         Ripening time per step (default 0.1).
     alpha, b_mf : float
@@ -150,6 +153,7 @@ class QuasistaticRipening(StopReason, MolecularDynamics):
         if variant not in ("fire2", "fire"):
             raise ValueError(f"variant={variant!r}: choose 'fire2' (FIRE 2.0) or 'fire' (Bitzek et al. 2006)")
         refuse_constraints(atoms, type(self).__name__)
+        z_order_in_place(atoms)  # the run owns its foam (it drops vanished bubbles): scattered input is sorted
         if not isinstance(atoms.calc, BubbleCalculator):
             atoms.calc = BubbleCalculator()
         self.calc = atoms.calc
@@ -488,7 +492,8 @@ class ImplicitRipening(QuasistaticRipening):
     Parameters
     ----------
     atoms : ase.Atoms
-        The foam (start from a minimum, as the paper does).
+        The foam (start from a minimum, as the paper does); owned by the run
+        as in :class:`QuasistaticRipening`.
     xi : float
         Viscous damping factor (> 0; xi = 0 is :class:`QuasistaticRipening`).
     frame_dt : float

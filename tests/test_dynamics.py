@@ -167,6 +167,7 @@ def test_scattered_input_is_put_in_z_order_and_runs_as_the_ordered_foam(with_ids
     import ase_foam.calculator as calc_mod
 
     monkeypatch.setattr(calc_mod, "SORT_MIN_BUBBLES", 100)  # the small foam counts as large
+    monkeypatch.setattr(calc_mod, "SORT_SPREAD", 4.0)  # and its small box as wide enough to scatter
     ordered = fresh(minimum3d)
     ordered.set_tags(np.arange(len(ordered)))
     perm = np.random.default_rng(5).permutation(len(ordered))
@@ -175,6 +176,8 @@ def test_scattered_input_is_put_in_z_order_and_runs_as_the_ordered_foam(with_ids
         shuffled.set_tags(0)  # ids are given in the order handed over: 0, 1, ... = perm's positions
     ids_of_input = shuffled.get_tags().copy() if with_ids else np.arange(len(shuffled))
     input_positions = {int(t): p.copy() for t, p in zip(ids_of_input, shuffled.positions, strict=True)}
+    assert calc_mod.scattered_order(calc_mod.foam_state(shuffled))
+    assert not calc_mod.scattered_order(calc_mod.foam_state(ordered))
     dyn = RipeningDynamics(shuffled, xi=0.05, alpha=0.05)
     assert not calc_mod.scattered_order(calc_mod.foam_state(shuffled))  # now in Z-order
     for t, p in zip(shuffled.get_tags(), shuffled.positions, strict=True):  # each id kept its own bubble
@@ -187,6 +190,25 @@ def test_scattered_input_is_put_in_z_order_and_runs_as_the_ordered_foam(with_ids
     assert np.array_equal(ids[by_id], ordered.get_tags())
     np.testing.assert_allclose(shuffled.positions[by_id], ordered.positions, rtol=0, atol=1e-12)
     np.testing.assert_allclose(shuffled.arrays["radii"][by_id], ordered.arrays["radii"], rtol=0, atol=1e-12)
+
+
+def test_quasistatic_runs_put_scattered_input_in_z_order_too(minimum3d, monkeypatch):
+    import ase_foam.calculator as calc_mod
+    from ase_foam.quasistatic import ImplicitRipening
+
+    monkeypatch.setattr(calc_mod, "SORT_MIN_BUBBLES", 100)
+    monkeypatch.setattr(calc_mod, "SORT_SPREAD", 4.0)
+    for cls, kw in ((QuasistaticRipening, {}), (ImplicitRipening, {"xi": 1e-3})):
+        ordered = fresh(minimum3d)
+        ordered.set_tags(np.arange(len(ordered)))
+        shuffled = ordered[np.random.default_rng(6).permutation(len(ordered))]
+        shuffled.calc = BubbleCalculator()
+        before = {int(t): p.copy() for t, p in zip(shuffled.get_tags(), shuffled.positions, strict=True)}
+        assert calc_mod.scattered_order(calc_mod.foam_state(shuffled))
+        cls(shuffled, **kw)
+        assert not calc_mod.scattered_order(calc_mod.foam_state(shuffled))
+        for t, p in zip(shuffled.get_tags(), shuffled.positions, strict=True):
+            np.testing.assert_array_equal(p, before[int(t)])
 
 
 def test_ripening_off_keeps_radii(minimum3d):

@@ -91,6 +91,40 @@ def test_fast_path_equals_step_by_step_path(variant, dim, tmp_path):
     assert a.get_potential_energy() == pytest.approx(b.get_potential_energy(), rel=1e-12)
 
 
+@pytest.mark.parametrize("dim", [3, 2])
+def test_scattered_input_runs_in_z_order_and_keeps_the_users_order(dim, monkeypatch):
+    import ase_foam.calculator as calc_mod
+    from ase_foam.build import morton_order
+
+    monkeypatch.setattr(calc_mod, "SORT_MIN_BUBBLES", 50)  # the small foam counts as large
+    monkeypatch.setattr(calc_mod, "SORT_SPREAD", 4.0)  # and its small box as wide enough to scatter
+    foam = _foam(n=250 if dim == 3 else 120, dim=dim, seed=4)
+    foam.set_tags(np.arange(len(foam)))
+    shuffled = foam[np.random.default_rng(7).permutation(len(foam))]
+    st = calc_mod.foam_state(shuffled)
+    order = morton_order(st.positions @ st.box.Hinv, dim)
+    z = shuffled[order]  # what the steps run on: the same arithmetic, bit for bit
+    for a in (shuffled, z):
+        a.calc = BubbleCalculator()
+    assert calc_mod.scattered_order(st) and not calc_mod.scattered_order(calc_mod.foam_state(z))
+    tags = shuffled.get_tags().copy()
+    opt, ref = FIRE(shuffled), FIRE(z)
+    seen = []
+    opt.attach(lambda: seen.append(shuffled.positions[0].copy()), interval=20)
+    opt.run(fmax=1e-10, steps=60)
+    ref.run(fmax=1e-10, steps=60)
+    assert opt._order is not None and ref._order is None
+    assert np.array_equal(shuffled.get_tags(), tags)  # atoms[i] is still bubble i
+    assert np.array_equal(shuffled.positions[order], z.positions)
+    assert np.array_equal(shuffled.get_forces()[order], z.get_forces())
+    assert np.array_equal(opt.v.reshape(-1, 3)[order], ref.v.reshape(-1, 3))
+    assert shuffled.get_potential_energy() == z.get_potential_energy()
+    assert len(seen) == 4 and np.array_equal(seen[-1], shuffled.positions[0])  # observers see the user's order
+    assert opt.run(fmax=1e-10, steps=100_000) and opt.converged_  # and on to a minimum (2D: unjammed)
+    assert opt.stop_reason == "unjammed" or np.linalg.norm(shuffled.get_forces(), axis=1).max() < 1e-10
+    assert np.array_equal(shuffled.get_tags(), tags)
+
+
 def test_irun_yields_every_step_and_observers_fire_on_schedule():
     atoms = _foam(seed=6)
     opt = FIRE(atoms)

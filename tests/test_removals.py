@@ -151,6 +151,27 @@ def test_a_run_is_the_same_whether_or_not_python_sees_every_step(foam2d, integra
     assert dyn.vol.sum() == pytest.approx(v0, rel=1e-13)
 
 
+def test_every_per_bubble_array_of_the_atoms_keeps_its_bubble_through_removals(foam2d):
+    a = foam2d.copy()
+    a.calc = BubbleCalculator()
+    ids = a.get_tags()
+    a.arrays["flag"] = ids % 3 == 0  # a user's arrays of other kinds: bool, int32, text, rows of two
+    a.arrays["code"] = (7 * ids).astype(np.int32)
+    a.arrays["label"] = np.array([f"b{t}" for t in ids])
+    a.arrays["pair"] = np.stack([ids, -ids], axis=1).astype(float)
+    dyn = RipeningDynamics(a, xi=0.05, alpha=0.5)
+    dyn.attach(lambda: None, interval=5)
+    dyn.run_until(3.0)
+    assert len(dyn.removals) >= 3 and len(a) == len(foam2d) - len(dyn.removals)
+    left = a.get_tags()
+    assert np.array_equal(a.arrays["flag"], left % 3 == 0)
+    assert a.arrays["code"].dtype == np.int32 and np.array_equal(a.arrays["code"], 7 * left)
+    assert a.arrays["label"].tolist() == [f"b{t}" for t in left]
+    assert np.array_equal(a.arrays["pair"], np.stack([left, -left], axis=1))
+    by_id = {int(t): k for k, t in enumerate(foam2d.get_tags())}
+    assert np.array_equal(a.numbers, foam2d.numbers[[by_id[int(t)] for t in left]])
+
+
 def test_a_full_removal_record_is_drained_without_loss(foam2d, monkeypatch):
     a, dyn = _run(foam2d, "euler", 3.0, observe=False)
     monkeypatch.setattr(dynamics_module, "REMOVAL_RECORDS", 2)  # back to Python after every removal
