@@ -25,6 +25,9 @@ Rows (all: energy + forces with the neighbour list reused, ns per bubble):
   Euler (dt = xi / 10, xi = 1e-3), everything included (forces, fluxes,
   update, list bookkeeping); ``shuffled input``: the same run handed the
   shuffled foam (which the dynamics puts in Z-order first);
+* ``ase_foam FIRE step`` (and ``, shuffled input``): ase_foam's FIRE from the
+  state rattled by 1e-3 <a>, per bubble-step (FIRE steps scattered input on a
+  Z-ordered copy and answers in the user's order);
 * ``LAMMPS harmonic/cut, 64 types``: the fast approximate peer. Radii are
   binned into 64 quantile types, each type pair gets ``K = eps / (2 s^2)`` and
   cutoff ``s = a_I + a_J`` of the bin means, ``neighbor multi`` (per-type
@@ -265,6 +268,25 @@ def _timed_euler(atoms, steps: int, ripening: bool = True, alpha: float = 0.05, 
     return time.perf_counter() - t0, dyn, before
 
 
+def fire_step_ns(atoms, shuffled: bool = False) -> float:
+    """ns per bubble-step of ase_foam's FIRE from ``atoms`` rattled by 1e-3 <a> (something to relax), over
+    enough steps (after 3) that a run's set-up does not weigh; ``shuffled``: the rattled foam in a random order."""
+    from ase_foam import BubbleCalculator
+    from ase_foam.optimize import FIRE
+
+    a = atoms.copy()
+    a.rattle(1e-3 * float(atoms.arrays["radii"].mean()), seed=2)
+    if shuffled:
+        a = a[np.random.default_rng(1).permutation(len(a))]
+    a.calc = BubbleCalculator(skin=SKIN)
+    opt = FIRE(a)
+    opt.run(fmax=1e-14, steps=3)  # compiled and warm
+    steps = max(200, int(2e7 // len(a)))
+    t0 = time.perf_counter()
+    opt.run(fmax=1e-14, steps=steps)  # each run's set-up included (for scattered input: its Z-order and list)
+    return 1e9 * (time.perf_counter() - t0) / (steps * len(a))
+
+
 def euler_step_ns(atoms, ripening: bool, steps: int, xi: float = 1e-3, alpha: float = 0.05) -> float:
     """ns per bubble-step of the paper's explicit Euler (dt = xi / 10), with or without the ripening flux.
 
@@ -388,24 +410,14 @@ def thread_scaling(n: int, rounds: int = 5, threads: int = 2) -> dict:
     the per-round ratios. Results are bit-identical across thread counts
     (tests/test_threads.py), so only the time is compared.
     """
-    from ase_foam import BubbleCalculator
     from ase_foam.kernels import n_blocks
-    from ase_foam.optimize import FIRE
 
     atoms = relaxed_state(n)
     ours = AseFoam(atoms)
     reps = max(3, int(2e6 // n))
-    fire_atoms = atoms.copy()
-    fire_atoms.rattle(1e-3 * float(atoms.arrays["radii"].mean()), seed=2)  # something to relax
-    fire_steps = max(50, int(5e6 // n))  # enough steps that the run's set-up does not weigh
 
     def fire(k):
-        a = fire_atoms.copy()
-        a.calc = BubbleCalculator(skin=SKIN)
-        a.get_forces()
-        t0 = time.perf_counter()
-        FIRE(a).run(fmax=1e-14, steps=fire_steps)
-        return (time.perf_counter() - t0) / fire_steps
+        return fire_step_ns(atoms) * 1e-9 * n
 
     def euler(k):
         return euler_step_ns(atoms, ripening=True, steps=max(50, int(1e7 // n))) * 1e-9 * n
@@ -538,15 +550,21 @@ EULER_ROWS = {  # label: (ripening, alpha, the foam handed over in a random orde
 }
 
 
+FIRE_ROWS = {"ase_foam FIRE step": False, "ase_foam FIRE step, shuffled input": True}
+
+
 def euler_rows(atoms, kernel_ns: float, rounds: int = 5) -> list[dict]:
-    """The Euler rows: each variant once per round, alternated (this host's load comes and goes), medians."""
+    """The Euler and FIRE rows: each variant once per round, alternated (this host's load comes and goes),
+    medians."""
     n = len(atoms)
     steps = max(20, int(2e6 // n))
-    times = {label: [] for label in EULER_ROWS}
+    times = {label: [] for label in (*EULER_ROWS, *FIRE_ROWS)}
     shuffled = atoms[np.random.default_rng(1).permutation(n)]  # as the kernel rows' shuffled input
     for _ in range(rounds):
         for label, (ripening, alpha, scattered) in EULER_ROWS.items():
             times[label].append(euler_step_ns(shuffled if scattered else atoms, ripening, steps, alpha=alpha))
+        for label, scattered in FIRE_ROWS.items():
+            times[label].append(fire_step_ns(atoms, scattered))
     rows = []
     for label, ts in times.items():
         rows.append(
@@ -620,13 +638,13 @@ def main() -> None:
         from common import RESULTS
 
         payload = json.loads((RESULTS / "peers.json").read_text())
-        keep = [r for r in payload["rows"] if not (r["code"] in EULER_ROWS and r["n"] in args.sizes)]
+        keep = [r for r in payload["rows"] if not (r["code"] in {*EULER_ROWS, *FIRE_ROWS} and r["n"] in args.sizes)]
         for n in args.sizes:
             kernel = next(r["ns_per_bubble"] for r in keep if r["n"] == n and r["code"] == AseFoam.label)
             keep.extend(euler_rows(relaxed_state(n), kernel))
         payload["rows"] = keep
         payload["euler_command"] = " ".join(sys.argv)
-        others = sorted({r["n"] for r in keep if r["code"] in EULER_ROWS} - set(args.sizes))
+        others = sorted({r["n"] for r in keep if r["code"] in {*EULER_ROWS, *FIRE_ROWS}} - set(args.sizes))
         payload.pop("euler_rows", None)
         if others:  # say which Euler rows this run re-timed
             timed = ", ".join(short_n(n) for n in args.sizes)

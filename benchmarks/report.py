@@ -638,6 +638,8 @@ def peers_section(lines):
         "ase_foam Euler step, ripening on, no removals",
         "ase_foam Euler step, ripening on",
         "ase_foam Euler step, ripening on, shuffled input",
+        "ase_foam FIRE step",
+        "ase_foam FIRE step, shuffled input",
     ]
     get = {(r["n"], r["code"]): r for r in rows}
     m = d["machine"]
@@ -708,6 +710,12 @@ def peers_section(lines):
         for n in sizes
         if (n, shuffled_euler) in get and (n, plain_euler) in get
     }
+    fire_order = {
+        n: get[(n, "ase_foam FIRE step, shuffled input")]["ns_per_bubble"]
+        / get[(n, "ase_foam FIRE step")]["ns_per_bubble"]
+        for n in sizes
+        if (n, "ase_foam FIRE step, shuffled input") in get and (n, "ase_foam FIRE step") in get
+    }
 
     def span(values):
         v = [x for x in values.values() if x is not None]
@@ -762,8 +770,14 @@ def peers_section(lines):
             if euler_order
             else ""
         )
+        + (
+            "; FIRE steps a Z-ordered copy and answers in the user's order: its step on the shuffled foam "
+            + ", ".join(f"{v:.2f}x at N = {short_n(n)}" for n, v in fire_order.items())
+            if fire_order
+            else ""
+        )
         + ") | "
-        f"{yes(all(v is not None and v <= 1.1 for v in list(order.values()) + list(euler_order.values())))} |",
+        f"{yes(all(v is not None and v <= 1.1 for v in [*order.values(), *euler_order.values(), *fire_order.values()]))} |",
         threads_row(d),
         "| 6. N = 1e6 ripening step within 1.5x of N = 1e4, memory under 2 GB | " + million_cell(d) + " |",
         "",
