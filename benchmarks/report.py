@@ -483,7 +483,8 @@ def history_table(d) -> list[str]:
         return []
     label = "ase_foam Euler step, ripening on"
     out = [
-        "The ripening Euler step (one thread) through this issue's changes, same machine and protocol (the "
+        "The ripening Euler step (one thread) through this issue's changes, same protocol, on the Intel Xeon "
+        "up to its last run and on the AMD EPYC after (compare rows of one machine only; the "
         "N = 1e6 column: 20 steps at 1e6 against 2000 at 1e4 up to 38aa518, the same 100 steps at both sizes "
         "from 5f28237 on; the earlier window held one list build in 20 steps and the removals' compaction, "
         "measured at ~8 ns per bubble-step in it):",
@@ -493,7 +494,18 @@ def history_table(d) -> list[str]:
     ]
     commit = d.get("euler_commit") or d["machine"].get("commit", "?")
     now = {"commit": commit, "what": "now", "rows": d["rows"], "million": d.get("million")}
-    for h in [*hist, now]:
+    steps = [*hist, now]
+    first = load(MACHINE_RUNS[0][1])  # the machine of the history
+    if first and first["machine"]["cpu"] != d["machine"]["cpu"]:  # this run is on another machine
+        last = first.get("euler_commit") or first["machine"].get("commit", "?")
+        steps = [*hist, {"commit": last, "what": "the last run on the Intel Xeon", **first}]
+        for machine_label, name in MACHINE_RUNS[1:]:
+            other = load(name)
+            if other and other["machine"]["cpu"] == d["machine"]["cpu"]:
+                what = f"on the {machine_label}"
+                steps.append({"commit": other["machine"].get("commit", "?"), "what": what, **other})
+        steps.append({**now, "what": f"now, on the {d['machine']['cpu']}"})
+    for h in steps:
         rows = {(r["n"], r["code"]): r for r in h["rows"]}
         cells = [
             f"{rows[(n, label)]['ns_per_bubble']:.0f} ns" if (n, label) in rows else "-" for n in (10_000, 100_000)
@@ -610,7 +622,11 @@ def machines_table(now: dict) -> list[str]:
         "The machine changed between sessions: the goals were set, and the prose below was measured, on an "
         "Intel Xeon with AVX-512; this run is on an AMD EPYC (Zen 3: AVX2, 512 KB L2 per core, 32 MB L3), "
         "where the arithmetic vectorises half as wide and a foam of N = 1e4 no longer fits in one core's L2. "
-        "The same measures on each machine (ns per bubble; ratios within each run):",
+        "The same measures on each machine (ns per bubble; ratios within each run). This shared host's load "
+        "comes and goes: the two AMD runs have the same pair kernel (445b7bd changed only the paths of "
+        "scattered input), which took 51 ns at N = 1e3 in the first and 74 ns in the second, and the second's "
+        "FIRE and Euler rows at N = 1e5 took 110 and 135 ns when re-timed against 144 and 134 in the full run; "
+        "compare ratios within a run, and the interleaved A/B measurements quoted in the text for decisions:",
         "",
         "| measure | " + " | ".join(label for label, _ in runs) + " |",
         "|---|" + "---|" * len(runs),
