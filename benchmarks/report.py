@@ -623,10 +623,12 @@ def machines_table(now: dict) -> list[str]:
         "Intel Xeon with AVX-512; this run is on an AMD EPYC (Zen 3: AVX2, 512 KB L2 per core, 32 MB L3), "
         "where the arithmetic vectorises half as wide and a foam of N = 1e4 no longer fits in one core's L2. "
         "The same measures on each machine (ns per bubble; ratios within each run). This shared host's load "
-        "comes and goes: the two AMD runs have the same pair kernel (445b7bd changed only the paths of "
-        "scattered input), which took 51 ns at N = 1e3 in the first and 74 ns in the second, and the second's "
-        "FIRE and Euler rows at N = 1e5 took 110 and 135 ns when re-timed against 144 and 134 in the full run; "
-        "compare ratios within a run, and the interleaved A/B measurements quoted in the text for decisions:",
+        "comes and goes: the AMD runs have the same pair kernel (445b7bd changed only the paths of scattered "
+        "input), which took 51 ns at N = 1e3 at ed97849, and 74 then 51 ns in two full runs at 445b7bd (83, "
+        "100 and 113 ns at N = 1e5); between those two runs get_forces / kernel at N = 1e3 read 1.38x and "
+        "1.21x, and shuffled / Z-ordered get_forces at N = 1e4 1.11x and 1.18x, against 1.05-1.08x "
+        "interleaved in one process. Compare ratios within a run, and take the interleaved A/B measurements "
+        "quoted in the text for decisions. The second run at 445b7bd is shown:",
         "",
         "| measure | " + " | ".join(label for label, _ in runs) + " |",
         "|---|" + "---|" * len(runs),
