@@ -616,8 +616,8 @@ class FIRE(Optimizer):
         # an ASE optimiser must keep it, and the steps read memory locally (1.3-2x at N = 1e4-1e5).
         order = morton_order(st.positions @ box.Hinv, box.dim) if scattered_order(st) else None
         if order is None:
-            st = calc.state(atoms)
             nl = calc.nl
+            nl.update(st.positions, st.radii, box)  # what calc.state(atoms) does, on the state validated above
             pos = st.positions.copy()
             radii = st.radii
             vel = self.v.reshape(n, 3)

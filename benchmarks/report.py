@@ -713,27 +713,22 @@ def peers_section(lines):
     lammps = {n: ratio(n, "LAMMPS harmonic/cut, 64 types") for n in sizes}
     tax = {n: ratio(n, "ase_foam get_forces") for n in sizes}
 
-    def vs_get_forces(n):
-        a, b = get.get((n, "ase_foam get_forces, shuffled input")), get.get((n, "ase_foam get_forces"))
-        return None if a is None or b is None else a["ns_per_bubble"] / b["ns_per_bubble"]
+    def shuffled_vs_ordered(code):
+        """{N: ``code``'s time on shuffled input / on the ordered foam} (None where either was not run)."""
+        shuffled = f"{code}, shuffled input"
+        return {
+            n: get[(n, shuffled)]["ns_per_bubble"] / get[(n, code)]["ns_per_bubble"]
+            if (n, shuffled) in get and (n, code) in get
+            else None
+            for n in sizes
+        }
 
-    order = {n: vs_get_forces(n) for n in sizes}
+    order = shuffled_vs_ordered("ase_foam get_forces")
     euler = get.get((10_000, "ase_foam Euler step, ripening on"))
     euler_off = get.get((10_000, "ase_foam Euler step, ripening off"))
     euler_flux = get.get((10_000, "ase_foam Euler step, ripening on, no removals"))
-    plain_euler = "ase_foam Euler step, ripening on"
-    shuffled_euler = "ase_foam Euler step, ripening on, shuffled input"
-    euler_order = {
-        n: get[(n, shuffled_euler)]["ns_per_bubble"] / get[(n, plain_euler)]["ns_per_bubble"]
-        for n in sizes
-        if (n, shuffled_euler) in get and (n, plain_euler) in get
-    }
-    fire_order = {
-        n: get[(n, "ase_foam FIRE step, shuffled input")]["ns_per_bubble"]
-        / get[(n, "ase_foam FIRE step")]["ns_per_bubble"]
-        for n in sizes
-        if (n, "ase_foam FIRE step, shuffled input") in get and (n, "ase_foam FIRE step") in get
-    }
+    euler_order = {n: v for n, v in shuffled_vs_ordered("ase_foam Euler step, ripening on").items() if v is not None}
+    fire_order = {n: v for n, v in shuffled_vs_ordered("ase_foam FIRE step").items() if v is not None}
 
     def span(values):
         v = [x for x in values.values() if x is not None]
