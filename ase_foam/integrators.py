@@ -59,6 +59,7 @@ from numba import njit, prange
 from . import kernels
 from .neighbors import (
     _BOUND_SLACK,
+    bound_clears,
     excursion_term,
     excursion_tops,
     max_image_contacts,
@@ -450,7 +451,7 @@ def _fused_eval(
     and grown with the list. Returns (offsets, partners, e_top, excursion,
     spill), the bounds exact where computed, 0 after a rebuild.
     """
-    if excursion + _BOUND_SLACK * (abs(excursion) + r_buffer[0]) > r_buffer[0]:
+    if not bound_clears(excursion, r_buffer[0]):
         e_top, excursion = excursion_tops(pos, radii, ref_pos, ref_rad)
     if excursion > r_buffer[0]:
         offsets, partners, _ = rebuild(

@@ -830,6 +830,29 @@ def moved_positions(
 
 
 @njit(cache=True, nogil=True, inline="always")
+def bound_clears(bound, r_buffer):
+    """Whether a bound on the list's excursion stays below ``r_buffer`` by more than its round-off (False for NaN)."""
+    return bound + _BOUND_SLACK * (abs(bound) + r_buffer) <= r_buffer
+
+
+@njit(cache=True, nogil=True, inline="always")
+def excursion_after_moves(excursion, max_step2, r_buffer, pos, radii, ref_pos, ref_rad):
+    """The list's excursion after every bubble moved by at most sqrt(``max_step2``), radii unchanged.
+
+    Each term grows by at most its step, so the sum of the two largest by at
+    most twice the largest: ``excursion`` (the value or a bound before the
+    moves) plus that is returned where it clears ``r_buffer``, else the exact
+    excursion at ``pos`` (inf for a NaN state; a NaN step gives it too). The
+    rebuilds are therefore those of the exact test, without its pass (a
+    square root and the reference rows per bubble) in most steps.
+    """
+    bound = excursion + 2.0 * math.sqrt(max_step2)
+    if bound_clears(bound, r_buffer):
+        return bound
+    return excursion_tops(pos, radii, ref_pos, ref_rad)[1]
+
+
+@njit(cache=True, nogil=True, inline="always")
 def excursion_decision(res, excursion, r_buffer, rows, radii, ref_pos, ref_rad):
     """After the pass: res[7] = twice the bound on the largest step, and res[4] the excursion's bound
     (res[5] = 0) where it stays below ``r_buffer``, else the exact excursion of ``rows`` (res[5] = 1)."""
@@ -837,7 +860,7 @@ def excursion_decision(res, excursion, r_buffer, rows, radii, ref_pos, ref_rad):
         return  # the caller takes the general path, which names the problem
     res[7] = 2.0 * math.sqrt(res[4])
     bound = excursion + res[7]
-    if bound + _BOUND_SLACK * (abs(bound) + r_buffer) <= r_buffer:
+    if bound_clears(bound, r_buffer):
         res[4] = bound
         return
     res[4] = excursion_tops(rows, radii, ref_pos, ref_rad)[1]

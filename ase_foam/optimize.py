@@ -60,7 +60,16 @@ from . import kernels
 from .build import morton_order
 from .calculator import BubbleCalculator, foam_state, raise_if_coincident, scattered_order
 from .geometry import check_minimum_image
-from .neighbors import VerletList, max_image_contacts, n_blocks, put_rows, rebuild, take_rows
+from .neighbors import (
+    VerletList,
+    excursion_after_moves,
+    excursion_tops,
+    max_image_contacts,
+    n_blocks,
+    put_rows,
+    rebuild,
+    take_rows,
+)
 from .threads import using_threads
 from .vectors import axpby_blocks, force_sums, kick, max_norm2_rows, max_norm_blocks, mix_move
 
@@ -171,6 +180,8 @@ def fire_steps(
     nb = n_blocks(n)
     spill = kernels.spill_for(offsets, kernels.spill_buffers(0, 3))  # kept: a fresh one faults its pages each call
     sums = np.empty(4)  # [max |F_i|^2, F . v, F . F, v . v] of the state: one pass (vectors.force_sums)
+    # the list's excursion, or a bound on it: exact here, then grown by each step's largest move
+    excursion = excursion_tops(pos, radii, ref_pos, ref_rad)[1]
     while True:
         force_sums(forces, vel, nb, sums)
         # convergence before every step, as ASE's irun
@@ -207,6 +218,7 @@ def fire_steps(
                     alpha = alpha_start
                 _axpby(pos, 1.0, -0.5 * dt, vel, nb)  # half a step back, from rest
                 vel[:, :] = 0.0
+                excursion = np.inf  # a move the bound does not follow: the exact test after this step
             vnorm = math.sqrt(kick(vel, forces, dt, nb))  # v <- v + dt F, and |v| after it
             if fnorm > 0.0:
                 mix = True
@@ -227,15 +239,17 @@ def fire_steps(
                 alpha = alpha_start
                 dt *= f_dec
                 istate[0] = 0
-        # the mixing, (original FIRE) the kick, the move, optionally capping each bubble's displacement, and
-        # the list's excursion, in one pass; the list rebuilt where that passes the buffer
+        # the mixing, (original FIRE) the kick and the move, optionally capping each bubble's displacement, in
+        # one pass; the list rebuilt where its excursion, bounded from the largest step, passes the buffer
         kick_dt = 0.0 if variant2 else dt
-        excursion = mix_move(pos, vel, forces, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, nb, mix)
+        max_step2 = mix_move(pos, vel, forces, a, b, kick_dt, dt, maxstep, nb, mix)
+        excursion = excursion_after_moves(excursion, max_step2, r_buffer[0], pos, radii, ref_pos, ref_rad)
         rebuilt = excursion > r_buffer[0]
         if rebuilt:
             offsets, partners, _ = rebuild(
                 pos, radii, H, Hinv, ortho, dim, skin, cell_size, ref_pos, ref_rad, r_buffer, partners
             )
+            excursion = 0.0  # the reference is this state
         istate[2] += 1
         steps += 1
         if rebuilt:

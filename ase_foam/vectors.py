@@ -2,11 +2,11 @@
 
 The force kernels split the bubbles into row blocks whose number depends on N
 alone (:func:`ase_foam.neighbors.n_blocks`); the per-bubble updates of a
-minimiser (FIRE's velocity mixing and move, the Verlet-list excursion, the
-dot products that steer it) run in the same blocks here, one thread each.
+minimiser (FIRE's velocity mixing and move, the largest step, the dot
+products that steer it) run in the same blocks here, one thread each.
 
 * Element-wise updates give the same values in any blocking.
-* Maxima (the largest force, the two largest excursions) merge exactly.
+* Maxima (the largest force, the largest step) merge exactly.
 * Dot products are summed row by row inside a block (FIRE's fused passes
   keep one running sum per component), then block by block in block order:
   the same sum for any thread count, though not the same rounding as BLAS's
@@ -14,7 +14,11 @@ dot products that steer it) run in the same blocks here, one thread each.
 
 FIRE's step goes in three passes (:func:`force_sums`, :func:`kick`,
 :func:`mix_move`), each the single updates' arithmetic fused: at N = 1e5 the
-step went 66-70 -> 63 ns per bubble on one thread (interleaved A/B).
+step went 66-70 -> 63 ns per bubble on one thread (interleaved A/B). The move
+reports its largest step, not the Verlet-list excursion: the caller bounds
+the excursion from it and computes it exactly only when the bound reaches the
+buffer (:func:`ase_foam.neighbors.excursion_after_moves`), as the ripening
+loop and the calculator's positions pass do, with the same rebuilds.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .neighbors import _block_bounds, excursion_term, merge_excursions, top_two
+from .neighbors import _block_bounds
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -194,11 +198,11 @@ def kick(v, f, dt, nblocks):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _mix_move_rows(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, r0, r1, mix, per):
-    """v <- a v + b f (with ``mix``), then v <- v + kick_dt f, then pos <- pos + the capped dt v, rows r0 .. r1-1."""
-    t1 = -np.inf
-    t2 = -np.inf
-    nan = False
+def _mix_move_rows(pos, v, f, a, b, kick_dt, dt, maxstep, r0, r1, mix):
+    """v <- a v + b f (with ``mix``), then v <- v + kick_dt f, then pos <- pos + the capped dt v, rows r0 .. r1-1;
+    returns the largest squared step (NaN if a step is NaN)."""
+    m = 0.0
+    nan = 0
     kicked = kick_dt != 0.0
     for i in range(r0, r1):
         for d in range(3):
@@ -208,34 +212,32 @@ def _mix_move_rows(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_ra
         pos[i, 0] += sx
         pos[i, 1] += sy
         pos[i, 2] += sz
-        e = excursion_term(pos, ref_pos, radii, ref_rad, i)
-        if e != e:
-            nan = True
-        else:
-            t1, t2 = top_two(t1, t2, e)
-    per[0] = t1
-    per[1] = t2
-    per[2] = nan
+        d2 = sx * sx + sy * sy + sz * sz
+        m = max(m, d2)
+        nan += d2 != d2
+    return np.nan if nan else m  # a NaN step makes the caller's bound NaN: it takes the exact test
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _mix_move_blocks(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, nblocks, mix):
+def _mix_move_blocks(pos, v, f, a, b, kick_dt, dt, maxstep, nblocks, mix):
     bounds = _block_bounds(pos.shape[0], nblocks)
-    per = np.empty((nblocks, 3))
+    per = np.empty(nblocks)
     for k in prange(nblocks):
-        _mix_move_rows(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, bounds[k], bounds[k + 1],
-                       mix, per[k])  # fmt: skip
-    return merge_excursions(per)
+        per[k] = _mix_move_rows(pos, v, f, a, b, kick_dt, dt, maxstep, bounds[k], bounds[k + 1], mix)
+    m = 0.0
+    for k in range(nblocks):
+        if per[k] != per[k]:
+            return np.nan
+        m = max(m, per[k])
+    return m
 
 
 @njit(cache=True, nogil=True)
-def mix_move(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, nblocks, mix):
+def mix_move(pos, v, f, a, b, kick_dt, dt, maxstep, nblocks, mix):
     """FIRE's velocity mixing (v <- a v + b f, with ``mix``), a kick (v <- v + kick_dt f) and the capped move
-    pos <- pos + dt v in one pass; returns the Verlet-list excursion of the new positions
-    (:func:`ase_foam.neighbors.max_pair_excursion`'s, exactly: its maxima merge exactly).
-    Each is the single update's arithmetic, element by element (``kick_dt = 0``: no kick)."""
+    pos <- pos + dt v in one pass; returns max_i |step_i|^2 (NaN where a step is NaN), from which the caller
+    bounds the Verlet-list excursion (:func:`ase_foam.neighbors.excursion_bound`). Each is the single update's
+    arithmetic, element by element (``kick_dt = 0``: no kick), and the maximum is exact in any blocking."""
     if nblocks > 1:
-        return _mix_move_blocks(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, nblocks, mix)
-    per = np.empty(3)
-    _mix_move_rows(pos, v, f, a, b, kick_dt, dt, maxstep, radii, ref_pos, ref_rad, 0, pos.shape[0], mix, per)
-    return merge_excursions(per.reshape(1, 3))
+        return _mix_move_blocks(pos, v, f, a, b, kick_dt, dt, maxstep, nblocks, mix)
+    return _mix_move_rows(pos, v, f, a, b, kick_dt, dt, maxstep, 0, pos.shape[0], mix)

@@ -312,3 +312,27 @@ def test_the_l2_size_is_read_from_sysfs_and_defaults_where_it_cannot_be(tmp_path
     assert l2_cache_bytes(default=123, cache_dir=tmp_path / "none") == 123
     (tmp_path / "index2" / "size").write_text("garbled\n")
     assert l2_cache_bytes(default=7, cache_dir=tmp_path) == 7
+
+
+def test_excursion_after_moves_bounds_the_exact_excursion_and_is_exact_near_the_buffer():
+    """The excursion grown by twice the largest step bounds the exact one; where the bound reaches the buffer the
+    exact value comes back (so the rebuilds are those of the exact test), and a NaN step gives inf (a rebuild)."""
+    from ase_foam.neighbors import excursion_after_moves
+
+    rng = np.random.default_rng(11)
+    ref = rng.uniform(0, 20, (500, 3))
+    radii = rng.uniform(0.8, 1.2, 500)
+    pos = ref + 1e-3 * rng.standard_normal((500, 3))
+    exact0 = max_pair_excursion(pos, radii, ref, radii)
+    step = 1e-4 * rng.standard_normal((500, 3))
+    moved = pos + step
+    max_step2 = float(np.max(np.sum(step**2, axis=1)))
+    exact1 = max_pair_excursion(moved, radii, ref, radii)
+    far = excursion_after_moves(exact0, max_step2, 1.0, moved, radii, ref, radii)
+    assert far == exact0 + 2.0 * np.sqrt(max_step2) and far >= exact1
+    near_buffer = exact0 + 2.0 * np.sqrt(max_step2)  # the bound just reaches it: the exact value
+    assert excursion_after_moves(exact0, max_step2, near_buffer, moved, radii, ref, radii) == exact1
+    assert excursion_after_moves(np.inf, max_step2, 1.0, moved, radii, ref, radii) == exact1
+    nan_pos = moved.copy()
+    nan_pos[3, 0] = np.nan
+    assert excursion_after_moves(exact0, np.nan, 1.0, nan_pos, radii, ref, radii) == np.inf

@@ -123,16 +123,14 @@ def test_blocked_vector_updates_match_numpy():
 
 
 def test_fires_fused_passes_match_numpy_in_one_block_and_in_blocks():
-    """force_sums, kick and mix_move (FIRE's step in three passes) against numpy, one block and blocks: maxima,
-    element-wise updates and the excursion exact, sums to round-off (in one block BLAS's own, exactly)."""
-    from ase_foam.neighbors import max_pair_excursion
+    """force_sums, kick and mix_move (FIRE's step in three passes) against numpy, one block and blocks: maxima
+    (the largest step) and element-wise updates exact, sums to round-off (in one block BLAS's own, exactly)."""
     from ase_foam.vectors import force_sums, kick, mix_move
 
     rng = np.random.default_rng(5)
     n = N_BLOCKED
     f, v = rng.standard_normal((n, 3)), rng.standard_normal((n, 3))
     pos = rng.uniform(0, 30, (n, 3))
-    radii = rng.uniform(0.8, 1.2, n)
     for nblocks in (1, 4):
         out = np.empty(4)
         force_sums(f, v, nblocks, out)
@@ -151,7 +149,7 @@ def test_fires_fused_passes_match_numpy_in_one_block_and_in_blocks():
         assert np.array_equal(w, v + 0.3 * f) and vv == pytest.approx(float(np.sum(w * w)), rel=1e-12)
         for mix, kick_dt, maxstep in ((True, 0.0, 0.0), (False, 0.02, 0.0), (True, 0.02, 0.05)):
             w, moved = v.copy(), pos.copy()
-            excursion = mix_move(moved, w, f, 0.9, 0.4, kick_dt, 0.02, maxstep, radii, pos, radii, nblocks, mix)
+            max_step2 = mix_move(moved, w, f, 0.9, 0.4, kick_dt, 0.02, maxstep, nblocks, mix)
             vel = 0.9 * v + 0.4 * f if mix else v.copy()
             if kick_dt:
                 vel = vel + kick_dt * f
@@ -161,7 +159,10 @@ def test_fires_fused_passes_match_numpy_in_one_block_and_in_blocks():
                 d = np.linalg.norm(step, axis=1, keepdims=True)
                 step = np.where(d > maxstep, step * (maxstep / d), step)
             assert np.allclose(moved, pos + step, rtol=0, atol=1e-15)
-            assert excursion == max_pair_excursion(moved, radii, pos, radii)
+            assert max_step2 == np.max(np.sum(step**2, axis=1))
+        w, moved = v.copy(), pos.copy()
+        w[7, 1] = np.nan
+        assert np.isnan(mix_move(moved, w, f, 1.0, 0.0, 0.0, 0.02, 0.0, nblocks, False))
 
 
 def test_blocked_fire_follows_the_generic_numpy_path(big_foam):
