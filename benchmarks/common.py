@@ -34,6 +34,34 @@ def time_call(fn, min_time: float = 0.5, min_reps: int = 3) -> float:
     return float(np.median(times))
 
 
+def cpu_details(cpuinfo: str = "/proc/cpuinfo", cache_dir: str = "/sys/devices/system/cpu/cpu0/cache") -> dict:
+    """What tells two machines of the same model name apart: (vendor's) family and model, the widest vector
+    extension, and the L2 per core in KB. A 2-core virtual machine named "AMD EPYC" was a Zen 3 (AVX2, 512 KB
+    L2) in one session and a Zen 5 (AVX-512, 1 MB L2) in another: the model name alone hides a 1.6x."""
+    info: dict = {}
+    try:
+        with open(cpuinfo) as fh:
+            for line in fh:
+                key, _, value = line.partition(":")
+                key = key.strip()
+                if key == "cpu family":
+                    info["family"] = int(value)
+                elif key == "model" and "model" not in info:
+                    info["model"] = int(value)
+                elif key == "flags":
+                    flags = value.split()
+                    info["vector"] = "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else "SSE"
+                    break
+    except (OSError, ValueError):
+        pass
+    from ase_foam.calculator import l2_cache_bytes
+
+    l2 = l2_cache_bytes(default=0, cache_dir=cache_dir)
+    if l2:
+        info["l2_kb"] = l2 // 1024
+    return info
+
+
 def machine() -> dict:
     cpu = platform.processor() or platform.machine()
     try:
@@ -48,7 +76,29 @@ def machine() -> dict:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     except OSError:
         commit = ""
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), "commit": commit}
+    return {
+        "cpu": cpu,
+        **cpu_details(),
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "commit": commit,
+    }
+
+
+def machine_label(m: dict) -> str:
+    """'AMD EPYC (family 26, AVX-512, 1024 KB L2)' from :func:`machine`'s record (the model name where older
+    records lack the details)."""
+    details = [f"family {m['family']}" if "family" in m else None, m.get("vector")]
+    details.append(f"{m['l2_kb']} KB L2" if "l2_kb" in m else None)
+    details = [x for x in details if x]
+    return f"{m['cpu']} ({', '.join(details)})" if details else m["cpu"]
+
+
+def same_machine(a: dict, b: dict) -> bool:
+    """Whether two :func:`machine` records are of one kind of machine (name and details; records without
+    details match by name only where neither has them)."""
+    keys = ("cpu", "family", "model", "vector", "l2_kb")
+    return all(a.get(k) == b.get(k) for k in keys)
 
 
 def write_json(name: str, payload) -> Path:

@@ -8,7 +8,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from common import short_n
+from common import machine_label, same_machine, short_n
 
 HERE = Path(__file__).parent
 RES = HERE / "results"
@@ -484,7 +484,8 @@ def history_table(d) -> list[str]:
     label = "ase_foam Euler step, ripening on"
     out = [
         "The ripening Euler step (one thread) through this issue's changes, same protocol, on the Intel Xeon "
-        "up to its last run and on the AMD EPYC after (compare rows of one machine only; the "
+        "up to its last run and on the AMD EPYCs after, each row naming its machine where that changed "
+        "(compare rows of one machine only; the "
         "N = 1e6 column: 20 steps at 1e6 against 2000 at 1e4 up to 38aa518, the same 100 steps at both sizes "
         "from 5f28237 on; the earlier window held one list build in 20 steps and the removals' compaction, "
         "measured at ~8 ns per bubble-step in it):",
@@ -496,15 +497,14 @@ def history_table(d) -> list[str]:
     now = {"commit": commit, "what": "now", "rows": d["rows"], "million": d.get("million")}
     steps = [*hist, now]
     first = load(MACHINE_RUNS[0][1])  # the machine of the history
-    if first and first["machine"]["cpu"] != d["machine"]["cpu"]:  # this run is on another machine
+    if first and not same_machine(first["machine"], d["machine"]):  # this run is on another machine
         last = first.get("euler_commit") or first["machine"].get("commit", "?")
         steps = [*hist, {"commit": last, "what": "the last run on the Intel Xeon", **first}]
-        for machine_label, name in MACHINE_RUNS[1:]:
+        for column, name in MACHINE_RUNS[1:]:
             other = load(name)
-            if other and other["machine"]["cpu"] == d["machine"]["cpu"]:
-                what = f"on the {machine_label}"
-                steps.append({"commit": other["machine"].get("commit", "?"), "what": what, **other})
-        steps.append({**now, "what": f"now, on the {d['machine']['cpu']}"})
+            if other:
+                steps.append({"commit": other["machine"].get("commit", "?"), "what": f"on the {column}", **other})
+        steps.append({**now, "what": f"now, on the {machine_label(d['machine'])}"})
     for h in steps:
         rows = {(r["n"], r["code"]): r for r in h["rows"]}
         cells = [
@@ -571,14 +571,27 @@ def th_cmd(d) -> str:
 
 MACHINE_RUNS = [  # the same measures on each machine the peers ran on: (column, file)
     ("Intel Xeon (AVX-512), code of 3ae5845-43a073a", "peers_intel_xeon.json"),
-    ("AMD EPYC (Zen 3, AVX2), code of ed97849", "peers_amd_epyc_ed97849.json"),
+    ("AMD EPYC (Zen 3: AVX2, 512 KB L2), code of ed97849", "peers_amd_epyc_ed97849.json"),
+    ("AMD EPYC (Zen 3), code of 445b7bd", "peers_amd_epyc_445b7bd.json"),
 ]
+
+
+def earlier_runs_note(d: dict, value, fmt_value) -> str:
+    """'; the earlier runs: ...' from ``value(run)`` over MACHINE_RUNS (None: not measured there), or ''."""
+    parts = []
+    for column, name in MACHINE_RUNS:
+        r = load(name)
+        v = None if r is None else value(r)
+        if v is not None:
+            where = "this machine" if same_machine(r["machine"], d["machine"]) else column.split(", code of")[0]
+            parts.append(f"{fmt_value(v)} on the {where} at {r['machine'].get('commit', '?')}")
+    return f"; the earlier runs: {'; '.join(parts)}" if parts else ""
 
 
 def machines_table(now: dict) -> list[str]:
     """Key measures of the peers runs side by side, one column per machine run, the current run last."""
     runs = [(label, load(name)) for label, name in MACHINE_RUNS]
-    runs = [(label, d) for label, d in runs if d] + [(f"{now['machine']['cpu']}, this run", now)]
+    runs = [(label, d) for label, d in runs if d] + [(f"{machine_label(now['machine'])}, this run", now)]
     if len(runs) < 2:
         return []
 
@@ -619,16 +632,21 @@ def machines_table(now: dict) -> list[str]:
         ),
     ]
     out = [
-        "The machine changed between sessions: the goals were set, and the prose below was measured, on an "
-        "Intel Xeon with AVX-512; this run is on an AMD EPYC (Zen 3: AVX2, 512 KB L2 per core, 32 MB L3), "
-        "where the arithmetic vectorises half as wide and a foam of N = 1e4 no longer fits in one core's L2. "
-        "The same measures on each machine (ns per bubble; ratios within each run). This shared host's load "
-        "comes and goes: the AMD runs have the same pair kernel (445b7bd changed only the paths of scattered "
-        "input), which took 51 ns at N = 1e3 at ed97849, and 74 then 51 ns in two full runs at 445b7bd (83, "
-        "100 and 113 ns at N = 1e5); between those two runs get_forces / kernel at N = 1e3 read 1.38x and "
-        "1.21x, and shuffled / Z-ordered get_forces at N = 1e4 1.11x and 1.18x, against 1.05-1.08x "
-        "interleaved in one process. Compare ratios within a run, and take the interleaved A/B measurements "
-        "quoted in the text for decisions. The second run at 445b7bd is shown:",
+        "The machine changes between sessions, and its model name does not say so: the goals were set, and "
+        "the prose below was measured, on an Intel Xeon with AVX-512; the runs at ed97849 and 445b7bd on an "
+        '"AMD EPYC" that was a Zen 3 (AVX2, 512 KB L2 per core, 32 MB L3), where the arithmetic vectorises '
+        'half as wide and a foam of N = 1e4 no longer fits in one core\'s L2; this run on an "AMD EPYC" of '
+        "family 26, a Zen 5 (AVX-512, 1 MB L2 per core, 32 MB L3), read off /proc/cpuinfo and sysfs, which "
+        "benchmarks/common.py now records with every run. The same measures on each (ns per bubble; ratios "
+        "within each run). On the Zen 5 the kernel is 1.6x faster than on the Zen 3 at N = 1e3-1e4 (32 "
+        "against 51 ns per bubble) and LAMMPS harmonic/cut 1.2-1.4x: LAMMPS takes 2.04-2.16x our time "
+        "here, against 1.61-1.97x there, and the Euler step at N = 1e4 54 against 86 ns. Each host is "
+        "also shared, and its load comes and goes: on the Zen 3 the same kernel took 74 then 51 ns at N = "
+        "1e3 in two full runs an hour apart; here get_forces / kernel at N = 1e3 read 1.35x in this run "
+        "against 1.16-1.20x in three interleaved runs in one process the same hour, and the shuffled / "
+        "Z-ordered ratio 0.80x at N = 1e3, where the two compute the same thing (no sort below 13,107 "
+        "bubbles with this L2). Compare ratios within a run, and take the interleaved A/B measurements "
+        "quoted in the text for decisions.",
         "",
         "| measure | " + " | ".join(label for label, _ in runs) + " |",
         "|---|" + "---|" * len(runs),
@@ -661,19 +679,20 @@ def peers_section(lines):
     ]
     get = {(r["n"], r["code"]): r for r in rows}
     m = d["machine"]
+    entries = [r["list_entries_per_bubble"] for r in rows if r["code"] == "ase_foam kernel"]
     lines += [
         "## Against LAMMPS and JAX-MD on the same states (issue 15)",
         "",
-        f"Command: `python {d['command'].strip()}` — machine: {m['cpu']}, {m['cores']} cores, commit "
+        f"Command: `python {d['command'].strip()}` — machine: {machine_label(m)}, {m['cores']} cores, commit "
         f"{m.get('commit', '?')}; one thread per code, codes alternated in each round, medians over rounds. "
         "States: relaxed 3D foams (phi = 0.75, Weibull radii), the same positions, radii, box and absolute "
         f"Verlet skin ({d['skin']} <a>) for every code. Cells: ns per bubble per energy + forces call with the "
         "list reused (for the Euler rows: per bubble-step), and in brackets the time relative to ase_foam's "
         "kernel in the same rounds (> 1: slower than ours). The states are relaxed by FIRE + CG "
         "towards max |F| = 1e-5 within 50,000 steps (FIRE to 1e-3 at N = 1e5: a full relaxation costs more "
-        "than the benchmark); the run's states, made afresh on its machine, stopped at max |F| = 1e-4 (N = "
-        "1e3), 8e-4 (1e4) and 1e-3 (1e5), with the same list sizes as earlier runs' states (4.36-4.38 "
-        "entries per bubble)."
+        "than the benchmark); this run's states, made afresh on its machine, stopped at max |F| = 1e-5 (N = "
+        "1e3), 1.1e-3 (1e4) and 1e-3 (1e5), with the same list sizes as earlier runs' states ("
+        f"{min(entries):.2f}-{max(entries):.2f} entries per bubble)."
         + (
             f" {d.get('euler_rows', 'The Euler rows')}"
             + (" (and N = 1e6)" if "--million" in d["euler_command"] else "")
@@ -713,6 +732,22 @@ def peers_section(lines):
     lammps = {n: ratio(n, "LAMMPS harmonic/cut, 64 types") for n in sizes}
     tax = {n: ratio(n, "ase_foam get_forces") for n in sizes}
 
+    def run_ratios(code):
+        """An earlier run's {N: ``code``'s time / the kernel's} (None where it was not run)."""
+
+        def value(r):
+            v = [x["time_vs_ase_foam_kernel"] for x in r["rows"] if x["code"] == code]
+            return (min(v), max(v)) if v else None
+
+        return value
+
+    def ratio_span(v):
+        return f"{v[0]:.2f}-{v[1]:.2f}x"
+
+    def run_euler(r):
+        x = next((x for x in r["rows"] if x["n"] == 10_000 and x["code"] == "ase_foam Euler step, ripening on"), None)
+        return None if x is None else x["ns_per_bubble"]
+
     def shuffled_vs_ordered(code):
         """{N: ``code``'s time on shuffled input / on the ordered foam} (None where either was not run)."""
         shuffled = f"{code}, shuffled input"
@@ -750,6 +785,7 @@ def peers_section(lines):
             if any(v is not None and v >= 2 for v in lammps.values())
             else ""
         )
+        + earlier_runs_note(d, run_ratios("LAMMPS harmonic/cut, 64 types"), ratio_span)
         + f" | {yes(all(v is not None and v >= 2 for v in lammps.values()))} |",
         "| 2. ripening Euler step at most 60 ns per bubble-step at N = 1e4 | "
         + (
@@ -761,11 +797,13 @@ def peers_section(lines):
                 if euler_flux
                 else ""
             )
+            + earlier_runs_note(d, run_euler, lambda v: f"{v:.0f} ns")
             + f" | {yes(euler['ns_per_bubble'] <= 60)} |"
             if euler and euler_off
             else "not measured | |"
         ),
-        f"| 3. `get_forces` within 1.2x of the kernel at N >= 1e3 | {span(tax)} | "
+        f"| 3. `get_forces` within 1.2x of the kernel at N >= 1e3 | {span(tax)}"
+        f"{earlier_runs_note(d, run_ratios('ase_foam get_forces'), ratio_span)} | "
         f"{yes(all(v is not None and v <= 1.2 for v in tax.values()))} |",
         f"| 4. any input order within 1.1x of the best | `get_forces` on shuffled input {span(order)} of the same "
         "foam in Z-order (scattered input is computed in Z-order and answered in its own order once the pair "
@@ -814,7 +852,9 @@ def peers_section(lines):
         "The list build searches its rows in the same blocks, and the Euler step's pass over the bubbles runs "
         "in them too. What limits each goal, measured:",
         "",
-        "* **1 (LAMMPS):** the scalar gather and scatter (each listed pair loads two positions and stores two "
+        "* **1 (LAMMPS):** reached on the Zen 5 of this run (2.04-2.16x), not on the Zen 3 of the earlier "
+        "AMD runs (1.61-1.97x), where our kernel took 1.6x longer and LAMMPS 1.2-1.4x (N = 1e3-1e4). What "
+        "limits it: the scalar gather and scatter (each listed pair loads two positions and stores two "
         "forces) and the buffer pairs (about a third of the listed pairs) evaluated for nothing. Measured and "
         "not adopted: a full list (both directions, no scatter to the partner): 1.3-1.5x slower, as the "
         "arithmetic and the gathers double; owners stored in the list (4 bytes per entry) instead of the "
@@ -830,7 +870,7 @@ def peers_section(lines):
         "arithmetic ~7, the scatter ~10.5 (the partners' part ~7); at N = 1e5 in one block 19.6, 5-7 and "
         "13-15. The four blocks that make results independent of the thread count cost ~2-4 ns per bubble "
         "on one thread at N = 1e5 (the spill and its serial join, 40-42 against 44-46 ns).",
-        "* **2 (the ripening step):** most of the step is the flux kernel, which costs ~8 ns per bubble more "
+        "* **2 (the ripening step):** 60 ns reached on the Zen 5 of this run (54 ns), not on the Zen 3 (86 ns); the goal's other form, the flux costing at most 30% on top of the forces, on neither (1.46x and 1.61x the step without ripening). Most of the step is the flux kernel, which costs ~8 ns per bubble more "
         "than the force kernel (the contact area, the radii and 1/a gathers, in the same gather loop as the "
         "separations, and the flux scatter). The pass over the bubbles costs ~9 ns with ripening. It computes "
         "the rate law and each chunk's cube roots (plain arithmetic within 1 ulp) first, in a 256-row loop "
@@ -942,9 +982,15 @@ def peers_section(lines):
         "get_forces 1.48x and 1.84x, FIRE 1.63x and 1.77x, the Euler step 1.76x and 1.68x; at 3ae5845 (the "
         "list's rows sorted), on a host whose load came and went (a full run's N = 1e3 kernel took 54 ns "
         "against 33), the kernel 1.54x and 1.91x, get_forces 1.70x and 1.83x, FIRE 1.30x and 1.80x, the "
-        "Euler step 1.58x and 1.80x; shown above is the last. Timed alone, interleaved 1 and 2 threads in "
+        "Euler step 1.58x and 1.80x. Timed alone, interleaved 1 and 2 threads in "
         "one process (at c4f4c6a, N = 1e5, 100 steps, four rounds), the Euler step gave 1.82x with removals "
-        "and 1.87x without.",
+        "and 1.87x without. At 457bd35 FIRE's move pass reports its largest step instead of the list's "
+        "exact excursion, which the loop bounds from it and computes only when the bound reaches the buffer "
+        "(the same rebuilds, bit for bit the same run): the pass went 4.2 -> 2.2 ns per bubble on one "
+        "thread and 2.8 -> 1.4 on two at N = 1e5, measured alone. The run shown above, on the Zen 5 under "
+        "load (the kernel on one thread 65 ns at N = 1e5, against 47 in the full run an hour before), gave "
+        "FIRE 1.34x; the same FIRE timed in one process minutes later, 1 and 2 threads alternated (N = 1e5, "
+        "200 steps, two rounds), went 97 -> 44 and 88 -> 51 ns per bubble (2.2x and 1.7x).",
         step_parts_text(),
         "",
         "",
@@ -1006,7 +1052,7 @@ def main():
         "All numbers below are generated by `python benchmarks/report.py` from `benchmarks/results/*.json`, "
         "which the scripts in `benchmarks/` write; ratios compare codes in the same run on the same machine. "
         "The 2-core machine has changed between sessions (an AMD EPYC Zen 1 virtual machine for the older "
-        "sections, an Intel Xeon with AVX-512 for the peer comparison): each section names the machine and "
+        "sections, an Intel Xeon with AVX-512, then AMD EPYCs of Zen 3 and Zen 5 for the peer comparison): each section names the machine and "
         "command of its numbers, and absolute times compare only within a section. Python 3.11, one thread "
         "per code unless stated.",
         "",
