@@ -71,11 +71,21 @@ def l2_cache_bytes(default: int = 1 << 20, cache_dir: str | Path = "/sys/devices
 STATE_BYTES_PER_BUBBLE = 80
 SORT_MIN_BUBBLES = max(4096, l2_cache_bytes() // STATE_BYTES_PER_BUBBLE)
 SORT_SPREAD = 8.0  # median distance of consecutive bubbles, in mean radii, beyond which to sort
+# A run that owns its foam (the ripening dynamics, quasistatic and implicit ripening) sorts it once, at no
+# cost per step, and its loop's state is larger: positions, steps, forces and the list's reference (4 x 24 B),
+# radii, volumes, 1/a, fluxes, radii before the step and at the reference (6 x 8 B), the list (~26 B), ~170 B.
+# Measured on the Zen 5 (1 MB L2), Euler steps on a shuffled foam against the same foam in Z-order: 1.06x
+# kept, 1.01-1.02x sorted at N = 5e3-1e4, below the calculator's threshold of 13,107 there (1.02x and 0.99x at 2e3).
+OWNED_STATE_BYTES_PER_BUBBLE = 170
+OWNED_SORT_MIN_BUBBLES = max(2048, l2_cache_bytes() // OWNED_STATE_BYTES_PER_BUBBLE)
 
 
-def scattered_order(st: FoamState) -> bool:
-    """Whether the bubbles' order is spatially scattered: the median distance between consecutive ones > SORT_SPREAD <a>."""
-    if st.n < SORT_MIN_BUBBLES:
+def scattered_order(st: FoamState, min_bubbles: int | None = None) -> bool:
+    """Whether the bubbles' order is spatially scattered: the median distance between consecutive ones > SORT_SPREAD <a>.
+
+    Foams of fewer than ``min_bubbles`` (default :data:`SORT_MIN_BUBBLES`) count as ordered.
+    """
+    if st.n < (SORT_MIN_BUBBLES if min_bubbles is None else min_bubbles):
         return False
     d = np.diff(st.positions, axis=0) @ st.box.Hinv
     d -= np.rint(d)
@@ -84,7 +94,8 @@ def scattered_order(st: FoamState) -> bool:
 
 
 def z_order_in_place(atoms: Atoms) -> bool:
-    """Put a foam in scattered order (:func:`scattered_order`) in Z-order, in place; True if it was.
+    """Put a foam in scattered order (:func:`scattered_order`, from :data:`OWNED_SORT_MIN_BUBBLES` bubbles on)
+    in Z-order, in place; True if it was.
 
     For a run that owns its foam (the ripening dynamics, which also drops
     vanished bubbles from it): its pair loops then read and write memory
@@ -94,7 +105,7 @@ def z_order_in_place(atoms: Atoms) -> bool:
     goes with its bubble; ``info['volumes']`` too.
     """
     st = foam_state(atoms)
-    if not scattered_order(st):
+    if not scattered_order(st, OWNED_SORT_MIN_BUBBLES):
         return False
     order = morton_order(st.positions @ st.box.Hinv, st.box.dim)
     tags = atoms.get_tags()

@@ -452,6 +452,17 @@ def thread_scaling(n: int, rounds: int = 5, threads: int = 2) -> dict:
     return {"n": n, "threads": threads, "blocks": int(n_blocks(n)), "rows": rows}
 
 
+def sort_thresholds() -> dict:
+    """This machine's L2 and the foam sizes from which scattered input is sorted (per call, per owned run)."""
+    from ase_foam.calculator import OWNED_SORT_MIN_BUBBLES, SORT_MIN_BUBBLES, l2_cache_bytes
+
+    return {
+        "l2_bytes": l2_cache_bytes(),
+        "sort_min_bubbles": SORT_MIN_BUBBLES,
+        "owned_sort_min_bubbles": OWNED_SORT_MIN_BUBBLES,
+    }
+
+
 def _kept_sections() -> dict:
     """The sections of peers.json a full run does not re-time (threads, the ripening step's history), kept."""
     import json
@@ -651,6 +662,7 @@ def main() -> None:
             kept = ", ".join(short_n(n) for n in others)
             payload["euler_rows"] = f"The Euler rows at N = {kept} are the full run's; those at N = {timed}"
         payload["euler_commit"] = machine().get("commit")
+        payload.update(sort_thresholds())
         if args.million:
             add_million(payload)
         write_json("peers.json", payload)
@@ -672,16 +684,13 @@ def main() -> None:
                 flush=True,
             )
         rows.extend(got)
-        from ase_foam.calculator import SORT_MIN_BUBBLES, l2_cache_bytes
-
         payload = {
             "machine": machine(),
             "skin": SKIN,
             "types": N_TYPES,
             "rows": rows,
             "command": " ".join(sys.argv),
-            "l2_bytes": l2_cache_bytes(),
-            "sort_min_bubbles": SORT_MIN_BUBBLES,
+            **sort_thresholds(),
         }
         write_json("peers.json", payload | extra)
     if args.million:

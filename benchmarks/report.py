@@ -815,6 +815,11 @@ def peers_section(lines):
         )
         + "; the dynamics puts such a foam in Z-order first"
         + (
+            f" (one sort per run, from N = {d['owned_sort_min_bubbles']:,} on: its loop's state is ~170 B per bubble)"
+            if d.get("owned_sort_min_bubbles")
+            else ""
+        )
+        + (
             ": its Euler step on the shuffled foam "
             + ", ".join(f"{v:.2f}x at N = {short_n(n)}" for n, v in euler_order.items())
             + " of the ordered foam's"

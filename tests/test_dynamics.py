@@ -167,6 +167,7 @@ def test_scattered_input_is_put_in_z_order_and_runs_as_the_ordered_foam(with_ids
     import ase_foam.calculator as calc_mod
 
     monkeypatch.setattr(calc_mod, "SORT_MIN_BUBBLES", 100)  # the small foam counts as large
+    monkeypatch.setattr(calc_mod, "OWNED_SORT_MIN_BUBBLES", 100)
     monkeypatch.setattr(calc_mod, "SORT_SPREAD", 4.0)  # and its small box as wide enough to scatter
     ordered = fresh(minimum3d)
     ordered.set_tags(np.arange(len(ordered)))
@@ -197,6 +198,7 @@ def test_quasistatic_runs_put_scattered_input_in_z_order_too(minimum3d, monkeypa
     from ase_foam.quasistatic import ImplicitRipening
 
     monkeypatch.setattr(calc_mod, "SORT_MIN_BUBBLES", 100)
+    monkeypatch.setattr(calc_mod, "OWNED_SORT_MIN_BUBBLES", 100)
     monkeypatch.setattr(calc_mod, "SORT_SPREAD", 4.0)
     for cls, kw in ((QuasistaticRipening, {}), (ImplicitRipening, {"xi": 1e-3})):
         ordered = fresh(minimum3d)
@@ -453,3 +455,23 @@ def test_quasistatic_ripening_converges_in_its_step(minimum3d):
         errs.append(np.abs(a[ia] - ref_a[ib]).max())
     assert errs[0] > errs[1] > errs[2]  # first order in the ripening step
     assert errs[2] < 1e-3
+
+
+def test_a_run_that_owns_its_foam_sorts_smaller_scattered_foams_than_the_calculator(monkeypatch):
+    """z_order_in_place sorts from OWNED_SORT_MIN_BUBBLES on (one sort per run), the calculator's per-call
+    permutation from SORT_MIN_BUBBLES: a foam between the two is sorted by the run and left alone by the
+    calculator."""
+    import ase_foam.calculator as calc_mod
+
+    monkeypatch.setattr(calc_mod, "SORT_SPREAD", 4.0)
+    ordered = random_foam(400, phi=0.8, seed=9)
+    shuffled = ordered[np.random.default_rng(2).permutation(len(ordered))]
+    monkeypatch.setattr(calc_mod, "SORT_MIN_BUBBLES", 1000)
+    monkeypatch.setattr(calc_mod, "OWNED_SORT_MIN_BUBBLES", 300)
+    st = calc_mod.foam_state(shuffled)
+    assert not calc_mod.scattered_order(st) and calc_mod.scattered_order(st, 300)
+    assert calc_mod.z_order_in_place(shuffled)
+    assert not calc_mod.scattered_order(calc_mod.foam_state(shuffled), 300)
+    monkeypatch.setattr(calc_mod, "OWNED_SORT_MIN_BUBBLES", 500)
+    again = ordered[np.random.default_rng(2).permutation(len(ordered))]
+    assert not calc_mod.z_order_in_place(again)
