@@ -640,7 +640,7 @@ def machines_table(now: dict) -> list[str]:
         "benchmarks/common.py now records with every run. The same measures on each (ns per bubble; ratios "
         "within each run). On the Zen 5 the kernel is 1.6x faster than on the Zen 3 at N = 1e3-1e4 (32 "
         "against 51 ns per bubble) and LAMMPS harmonic/cut 1.2-1.4x: LAMMPS takes 2.04-2.16x our time "
-        "here, against 1.61-1.97x there, and the Euler step at N = 1e4 54 against 86 ns. Each host is "
+        "here, against 1.61-1.97x there, and the Euler step at N = 1e4 48-54 against 86 ns (the full run, then the Euler rows re-timed at 11c1dc2). Each host is "
         "also shared, and its load comes and goes: on the Zen 3 the same kernel took 74 then 51 ns at N = "
         "1e3 in two full runs an hour apart; here get_forces / kernel at N = 1e3 read 1.35x in this run "
         "against 1.16-1.20x in three interleaved runs in one process the same hour, and the shuffled / "
@@ -875,7 +875,7 @@ def peers_section(lines):
         "arithmetic ~7, the scatter ~10.5 (the partners' part ~7); at N = 1e5 in one block 19.6, 5-7 and "
         "13-15. The four blocks that make results independent of the thread count cost ~2-4 ns per bubble "
         "on one thread at N = 1e5 (the spill and its serial join, 40-42 against 44-46 ns).",
-        "* **2 (the ripening step):** 60 ns reached on the Zen 5 of this run (54 ns), not on the Zen 3 (86 ns); the goal's other form, the flux costing at most 30% on top of the forces, on neither (1.46x and 1.61x the step without ripening). Most of the step is the flux kernel, which costs ~8 ns per bubble more "
+        "* **2 (the ripening step):** 60 ns reached on the Zen 5 of this run (48 ns; 54 in the full run at b5ba3c9), not on the Zen 3 (86 ns); the goal's other form, the flux costing at most 30% on top of the forces, on neither (1.36-1.46x and 1.61x the step without ripening). Most of the step is the flux kernel, which costs ~8 ns per bubble more "
         "than the force kernel (the contact area, the radii and 1/a gathers, in the same gather loop as the "
         "separations, and the flux scatter). The pass over the bubbles costs ~9 ns with ripening. It computes "
         "the rate law and each chunk's cube roots (plain arithmetic within 1 ulp) first, in a 256-row loop "
