@@ -1018,19 +1018,29 @@ def step_parts_text() -> str:
         k = r["removals"]["rebuilds"]
         return k * r["build_ns"] / r["removals"]["steps"]
 
+    def spread(r, label):
+        ts = r[label].get("rounds_step_ns")
+        return f" (rounds {' / '.join(f'{t:.0f}' for t in ts)})" if ts and len(ts) > 1 else ""
+
     return (
         f"* **6 (N = 1e6):** broken down by `{d.get('command', 'python benchmarks/step_parts.py')}` at commit "
-        f"{d['machine'].get('commit', '?')} (the `--million` foams, one thread). The step costs "
-        f"{big['no_removals']['step_ns']:.0f} ns with nothing vanishing and {big['removals']['step_ns']:.0f} ns "
-        f"with the rattlers vanishing ({big['removals']['removals'] / big['removals']['steps']:.0f} per step), "
-        f"against {small['no_removals']['step_ns']:.0f} and {small['removals']['step_ns']:.0f} ns at N = 1e4. "
+        f"{d['machine'].get('commit', '?')} on the {machine_label(d['machine'])} (the `--million` foams, one "
+        "thread). The step costs "
+        f"{big['no_removals']['step_ns']:.0f} ns{spread(big, 'no_removals')} with nothing vanishing and "
+        f"{big['removals']['step_ns']:.0f} ns{spread(big, 'removals')} with the rattlers vanishing "
+        f"({big['removals']['removals'] / big['removals']['steps']:.0f} per step), against "
+        f"{small['no_removals']['step_ns']:.0f}{spread(small, 'no_removals')} and "
+        f"{small['removals']['step_ns']:.0f} ns{spread(small, 'removals')} at N = 1e4 (medians of alternated "
+        "timings). "
         f"Memory traffic: the flux kernel alone costs {big['flux_kernel_ns']:.0f} against "
         f"{small['flux_kernel_ns']:.0f} ns, as the state no longer fits in cache. List rebuilds: "
         f"{big['build_ns']:.0f} ns per bubble each, {every(big)} at N = 1e6 against {every(small)} at N = 1e4 "
         f"(the largest of 1e6 excursions reaches the buffer sooner): ~{per_step(big):.0f} against "
         f"~{per_step(small):.0f} ns per step. From N = 2e5 on the kernels' gather loop asks the cache for the "
         "partner rows of the entry 64 ahead (an LLVM prefetch; the same results), which took the flux kernel "
-        "at N = 1e6 from 88 to 76 ns and the force kernel from 68 to 61 (at N = 1e5 it gains nothing). "
+        "at N = 1e6 from 88 to 76 ns and the force kernel from 68 to 61 on the Intel Xeon (at N = 1e5 it gains "
+        "nothing; on the Zen 5 a prefetch from N = 2e4 on gained nothing at 1e5 either, 40.7 -> 41.3 ns for "
+        "the force kernel, and cost 9% at 5e4, measured interleaved in one process). "
         "Removals: each step with vanishing rattlers scales every volume, radius and 1/a, one blocked pass "
         "of products over the foam (~1.5 ns per bubble)." + compaction_text(small, big)
     )

@@ -9,7 +9,8 @@ For each N, on the foam of ``peers.py --million`` (``random_foam``, phi =
 0.75, relaxed by 300 FIRE steps, cached in benchmarks/_runs/million_states/),
 one thread:
 
-* the whole Euler step (dt = xi / 10, xi = 1e-3; steps 5-105) with ripening but nothing
+* the whole Euler step (dt = xi / 10, xi = 1e-3; steps 5-105; the median of ``--rounds`` alternated
+  timings) with ripening but nothing
   vanishing (alpha = 1e-12) and with the rattlers vanishing (alpha = 0.05),
   ns per bubble-step, and the rebuilds and removals in the timed steps;
 * the flux kernel alone (:func:`ase_foam.kernels.forces_flux`, list reused, the dynamics' skin 0.1);
@@ -55,9 +56,8 @@ def relaxed(n: int):
     return atoms
 
 
-def parts(n: int) -> dict:
-    from ase_foam import BubbleCalculator, kernels
-    from ase_foam.dynamics import RipeningDynamics
+def parts(n: int, rounds: int = 3) -> dict:
+    from ase_foam import kernels
     from ase_foam.geometry import box_of
     from ase_foam.neighbors import VerletList
 
@@ -81,41 +81,58 @@ def parts(n: int) -> dict:
         nl.build(pos, radii, box)
         builds.append((time.perf_counter() - t0) * 1e9 / n)
     out = {"n": n, "flux_kernel_ns": kernel_ns, "build_ns": min(builds)}
-    steps = STEPS
-    for label, alpha in (("no_removals", 1e-12), ("removals", 0.05)):
-        a = atoms.copy()
-        a.calc = BubbleCalculator()
-        dyn = RipeningDynamics(a, xi=1e-3, integrator="euler", ripening=True, alpha=alpha, stability="ignore")
-        dyn.run(5)
-        b0, r0 = dyn.n_rebuilds, len(dyn.removals)
-        compact, spent = dyn._compact, []
-
-        def timed(*args, compact=compact, spent=spent):
-            t = time.perf_counter()
-            compact(*args)
-            spent.append(time.perf_counter() - t)
-
-        dyn._compact = timed  # the removals' compaction (Python, after the numba call): its share of the run
-        t0 = time.perf_counter()
-        dyn.run(steps)
-        out[label] = {
-            "step_ns": (time.perf_counter() - t0) / steps * 1e9 / n,
-            "steps": steps,
-            "rebuilds": dyn.n_rebuilds - b0,
-            "removals": len(dyn.removals) - r0,
-            "compactions": len(spent),
-            "compaction_ns": 1e9 * sum(spent) / max(len(spent), 1) / n,  # per bubble, each
-        }
+    for label in ("no_removals", "removals"):
+        out[label] = {"rounds": []}
+    for _ in range(rounds):  # the two variants alternated: this host's load comes and goes
+        for label, alpha in (("no_removals", 1e-12), ("removals", 0.05)):
+            out[label]["rounds"].append(timed_steps(atoms, alpha))
+    for label in ("no_removals", "removals"):
+        runs = out[label]["rounds"]
+        median = sorted(runs, key=lambda r: r["step_ns"])[len(runs) // 2]  # one round's counts with its time
+        out[label] = {**median, "rounds_step_ns": [r["step_ns"] for r in runs]}
     return out
+
+
+def timed_steps(atoms, alpha: float, steps: int = STEPS) -> dict:
+    """One timing of ``steps`` Euler steps (after 5 untimed) from ``atoms``, with its rebuilds, removals and
+    the removals' compaction (Python, after the numba call, once per call that removed bubbles)."""
+    from ase_foam import BubbleCalculator
+    from ase_foam.dynamics import RipeningDynamics
+
+    n = len(atoms)
+    a = atoms.copy()
+    a.calc = BubbleCalculator()
+    dyn = RipeningDynamics(a, xi=1e-3, integrator="euler", ripening=True, alpha=alpha, stability="ignore")
+    dyn.run(5)
+    b0, r0 = dyn.n_rebuilds, len(dyn.removals)
+    compact, spent = dyn._compact, []
+
+    def timed(*args):
+        t = time.perf_counter()
+        compact(*args)
+        spent.append(time.perf_counter() - t)
+
+    dyn._compact = timed
+    t0 = time.perf_counter()
+    dyn.run(steps)
+    return {
+        "step_ns": (time.perf_counter() - t0) / steps * 1e9 / n,
+        "steps": steps,
+        "rebuilds": dyn.n_rebuilds - b0,
+        "removals": len(dyn.removals) - r0,
+        "compactions": len(spent),
+        "compaction_ns": 1e9 * sum(spent) / max(len(spent), 1) / n,  # per bubble, each
+    }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[10_000, 1_000_000])
+    parser.add_argument("--rounds", type=int, default=3, help="alternated timings of each step variant")
     args = parser.parse_args()
     rows = []
     for n in args.sizes:
-        rows.append(parts(n))
+        rows.append(parts(n, args.rounds))
         print(json.dumps(rows[-1]), flush=True)
     cmd = "python benchmarks/step_parts.py" + (
         "" if args.sizes == [10_000, 1_000_000] else f" --sizes {' '.join(map(str, args.sizes))}"
