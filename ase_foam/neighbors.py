@@ -600,12 +600,6 @@ def merge_excursion_tops(per):
 
 
 @njit(cache=True, nogil=True)
-def merge_excursions(per):
-    """The excursion from blocks' (top1, top2, NaN seen) rows: the top two of their top twos, exact."""
-    return merge_excursion_tops(per)[1]
-
-
-@njit(cache=True, nogil=True)
 def max_pair_excursion(pos, radii, ref_pos, ref_radii):
     """Sum of the two largest ``|r_i - r_i^ref| + (a_i - a_i^ref)`` (inf for a NaN state).
 

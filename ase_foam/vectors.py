@@ -236,7 +236,7 @@ def _mix_move_blocks(pos, v, f, a, b, kick_dt, dt, maxstep, nblocks, mix):
 def mix_move(pos, v, f, a, b, kick_dt, dt, maxstep, nblocks, mix):
     """FIRE's velocity mixing (v <- a v + b f, with ``mix``), a kick (v <- v + kick_dt f) and the capped move
     pos <- pos + dt v in one pass; returns max_i |step_i|^2 (NaN where a step is NaN), from which the caller
-    bounds the Verlet-list excursion (:func:`ase_foam.neighbors.excursion_bound`). Each is the single update's
+    bounds the Verlet-list excursion (:func:`ase_foam.neighbors.excursion_after_moves`). Each is the single update's
     arithmetic, element by element (``kick_dt = 0``: no kick), and the maximum is exact in any blocking."""
     if nblocks > 1:
         return _mix_move_blocks(pos, v, f, a, b, kick_dt, dt, maxstep, nblocks, mix)

@@ -576,6 +576,11 @@ MACHINE_RUNS = [  # the same measures on each machine the peers ran on: (column,
 ]
 
 
+def row_of(d: dict, n: int, code: str) -> dict | None:
+    """A peers run's row for ``code`` at N = ``n`` (None where it was not run)."""
+    return next((r for r in d["rows"] if r["n"] == n and r["code"] == code), None)
+
+
 def earlier_runs_note(d: dict, value, fmt_value) -> str:
     """'; the earlier runs: ...' from ``value(run)`` over MACHINE_RUNS (None: not measured there), or ''."""
     parts = []
@@ -594,9 +599,6 @@ def machines_table(now: dict) -> list[str]:
     runs = [(label, d) for label, d in runs if d] + [(f"{machine_label(now['machine'])}, this run", now)]
     if len(runs) < 2:
         return []
-
-    def row_of(d, n, code):
-        return next((r for r in d["rows"] if r["n"] == n and r["code"] == code), None)
 
     def ns(n, code):
         return lambda d: (lambda r: "-" if r is None else f"{r['ns_per_bubble']:.3g} ns")(row_of(d, n, code))
@@ -745,7 +747,7 @@ def peers_section(lines):
         return f"{v[0]:.2f}-{v[1]:.2f}x"
 
     def run_euler(r):
-        x = next((x for x in r["rows"] if x["n"] == 10_000 and x["code"] == "ase_foam Euler step, ripening on"), None)
+        x = row_of(r, 10_000, "ase_foam Euler step, ripening on")
         return None if x is None else x["ns_per_bubble"]
 
     def shuffled_vs_ordered(code):
