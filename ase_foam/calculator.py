@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from statistics import median
+from time import perf_counter
 
 import numpy as np
 import scipy.sparse as sp
@@ -28,7 +30,7 @@ from .geometry import (
     get_radii,
     make_box,
 )
-from .neighbors import _MOVED_FIELDS, VerletList, put_rows, rows_are_copy, same_array, take_rows
+from .neighbors import _MOVED_FIELDS, VerletList, n_blocks, put_rows, rows_are_copy, same_array, take_rows
 from .threads import check_threads, using_threads
 
 
@@ -189,6 +191,36 @@ class _PositionsCall:
         self.numbers_dtype = self.snap.arrays["numbers"].dtype
         self.cell_bytes = self.snap.cell.array.tobytes()
         self.pbc_bytes = self.snap.pbc.tobytes()
+        # the only calls in which the speculative loop differs from the pass then the loop
+        self.blocks = n_blocks(len(self.radii))
+        self.speculates = self.blocks > 1 and len(self.work) == 0
+
+
+class _Race:
+    """Picks the faster of two ways to the same result, bit for bit, by timing them on alternate calls.
+
+    The force loop that makes the positions pass as it goes (``speculate`` in
+    :func:`ase_foam.kernels.moved_energy_forces`) took ``get_forces`` at N =
+    1e5 from 1.33x to 1.15x the loop alone on an Intel Xeon, and cost 5-20%
+    on an AMD Zen 5, the pass first then the loop being faster there (both in
+    ASE's FIRE, measured): which wins depends on the caches and on what the
+    caller does between calls, so it is timed where it runs. Only calls whose
+    result stood are timed (a rebuild is no one's cost).
+    """
+
+    def __init__(self, rounds: int = 5):
+        self.rounds = rounds
+        self.times: dict[bool, list[float]] = {True: [], False: []}
+        self.choice: bool | None = None
+
+    def next_way(self) -> bool:
+        """The way to time next: each in turn, the speculative one first."""
+        return len(self.times[True]) <= len(self.times[False])
+
+    def record(self, way: bool, seconds: float) -> None:
+        self.times[way].append(seconds)
+        if min(len(t) for t in self.times.values()) >= self.rounds:
+            self.choice = median(self.times[True]) < median(self.times[False])
 
 
 # the properties of one energy + forces pass, which a call that moved positions only computes directly
@@ -276,6 +308,7 @@ class BubbleCalculator(Calculator):
         self._moved_res = np.empty(_MOVED_FIELDS)
         self._moved_status = np.empty(2, dtype=np.int64)
         self.n_kernel_calls = 0
+        self._speculation: dict[int, _Race] = {}  # per number of row blocks: the machine's choice, kept
 
     def _check_parameters(self) -> None:
         eps = self.parameters["epsilon"]
@@ -531,12 +564,23 @@ class BubbleCalculator(Calculator):
         status = self._moved_status
         # the kernel before the pass's verdict, where a step like the last keeps the list valid (else it runs twice)
         speculate = fast.excursion + 2.0 * fast.step_bound < nl.r_buffer
+        race = None
+        if speculate and fast.speculates:
+            race = self._speculation.setdefault(fast.blocks, _Race())
+            speculate = race.choice
+            if speculate is None:
+                speculate = race.next_way()
+                t0 = perf_counter()
+            else:
+                race = None
         energy, ran = kernels.moved_energy_forces(
             new, snap.arrays["positions"], fast.work, fast.order, fast.radii, nl.ref_positions, nl.ref_radii,
             box.dim, r_new, snap.arrays[RADII], atoms.arrays["numbers"], snap.arrays["numbers"], fast.excursion,
             nl.r_buffer, fast.z_tol, box.H, box.Hinv, box.ortho, nl.offsets, nl.partners, fast.epsilon, forces,
             status, res, speculate,
         )  # fmt: skip
+        if race is not None and ran:
+            race.record(speculate, perf_counter() - t0)
         changed, not_finite, z_lo, z_hi, excursion, exact, others, step_bound = res.tolist()  # floats: cheaper to test
         if fast.rows_are_copy:
             self._stale = fast  # the copy's positions are in fast.work now

@@ -423,6 +423,7 @@ def test_positions_only_calls_are_the_general_paths_bit_for_bit(dim, scattered, 
     from ase_foam import calculator as calc_mod
     from ase_foam import kernels
     from ase_foam.geometry import FoamInputError
+    from ase_foam.neighbors import n_blocks
 
     if scattered:  # sorted internally from a small N on, so that the test stays small
         monkeypatch.setattr(calc_mod, "SORT_MIN_BUBBLES", 100)
@@ -442,6 +443,9 @@ def test_positions_only_calls_are_the_general_paths_bit_for_bit(dim, scattered, 
         atoms = atoms[np.random.default_rng(2).permutation(len(atoms))]
     ref = atoms.copy()
     atoms.calc = BubbleCalculator()
+    race = calc_mod._Race()
+    race.choice = True  # speculate wherever it may (the machine's timing would pick one way)
+    atoms.calc._speculation = {n_blocks(n): race}
     ref.calc = _GeneralPathOnly()
     rng = np.random.default_rng(5)
     passes = 0
@@ -517,6 +521,54 @@ def test_positions_only_calls_are_the_general_paths_bit_for_bit(dim, scattered, 
     assert atoms.get_stress().shape == (6,) and np.array_equal(atoms.get_stress(), ref.get_stress())
     if n >= 2 * kernels.BLOCK_ROWS:  # speculations that stood, and one that a rebuild turned down
         assert (True, True, False) in outcomes and (True, False, True) in outcomes
+
+
+def test_row_blocks_time_both_ways_of_a_call_and_keep_the_faster(monkeypatch):
+    """In row blocks a positions-only call may speculate (the loop makes the pass as it goes) or make the pass
+    first: the calculator times the two on alternate calls whose result stood, then keeps the faster; both give
+    the same forces, bit for bit, and the choice is kept across full calculations."""
+    from ase_foam import calculator as calc_mod
+    from ase_foam import kernels
+
+    clock = [0.0]
+    slow_way = [True]
+    ways = []
+    moved_energy_forces = kernels.moved_energy_forces
+
+    def timed(*args):  # a clock on which the slow way takes 3 units and the other 1
+        out = moved_energy_forces(*args)
+        clock[0] += 3.0 if args[-1] == slow_way[0] else 1.0
+        ways.append(args[-1])
+        return out
+
+    monkeypatch.setattr(kernels, "moved_energy_forces", timed)
+    monkeypatch.setattr(calc_mod, "perf_counter", lambda: clock[0])
+    foam = random_foam(40_000, phi=0.85, dim=3, seed=4)
+    rng = np.random.default_rng(0)
+    steps = [1e-5 * rng.standard_normal((len(foam), 3)) for _ in range(14)]
+    forces = {}
+    for slow in (True, False):
+        slow_way[0] = slow
+        ways.clear()
+        atoms = foam.copy()
+        atoms.calc = BubbleCalculator()
+        atoms.get_forces()
+        forces[slow] = []
+        for d in steps:
+            atoms.positions += d
+            forces[slow].append(atoms.get_forces())
+        race = atoms.calc._speculation[kernels.n_blocks(len(atoms))]
+        assert race.choice is (not slow)
+        # the first step has no bound on the next one (no speculation); then each way in turn, then the faster
+        assert ways[1:11] == [True, False] * 5 and set(ways[11:]) == {not slow}
+        atoms.set_cell(atoms.cell * 1.001, scale_atoms=True)  # a full calculation: the choice stays
+        atoms.get_forces()
+        for d in steps[:2]:  # the first again without a bound on its step
+            atoms.positions += d
+            atoms.get_forces()
+        assert ways[-1] is (not slow) and atoms.calc._speculation[kernels.n_blocks(len(atoms))] is race
+    for a, b in zip(forces[True], forces[False], strict=True):
+        assert np.array_equal(a, b)
 
 
 def test_the_copy_held_in_sorted_rows_is_refilled_for_every_reader(monkeypatch):
