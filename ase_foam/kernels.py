@@ -457,10 +457,12 @@ def moved_energy_forces(
     (:func:`energy_forces_blocks`): at N = 1e5 the pass then streams the
     arrays while the loop has them in cache, instead of evicting the
     loop's state before it runs: ``get_forces`` at N = 1e5 went 62 -> 54 ns per bubble, 1.33x -> 1.15x
-    the loop alone (measured, interleaved with the pass then the loop). Its
-    result is the same, bit for bit, and stands unless the pass finds one of
-    the cases above; the caller speculates only where the last step makes a
-    rebuild unlikely, as the loop is then made again.
+    the loop alone on an Intel Xeon (measured, interleaved with the pass then
+    the loop); on an AMD Zen 5 it tied or lost, so the calculator times both
+    ways (``calculator._Race``). Its result is the same, bit for bit, and
+    stands unless the pass finds one of the cases above; the caller
+    speculates only where the last step makes a rebuild unlikely, as the loop
+    is then made again.
     """
     n = snap.shape[0]
     nblocks = n_blocks(n)
