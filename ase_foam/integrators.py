@@ -965,122 +965,211 @@ def _euler_loop(
 
 
 @njit(cache=True, nogil=True)
+def _rosenbrock_stages(
+    method, h, pos, vol, radii, rad_before, H, Hinv, ortho, dim, prm, skin, cell_size, ref_pos, ref_rad, r_buffer,
+    offsets, partners, fs, cnt, kp, kv, ypos, yvol, status, work,
+):  # fmt: skip
+    """ROS1's or ROS2's step from y = (pos, vol) into (ypos, yvol); returns (stop, offsets, partners).
+
+    Each stage solves (I + c H) k = f with c = gamma h / xi, H the contacts'
+    Hessian at y, by block-Jacobi CG (``work``: its arrays, allocated once per
+    call); ``kp[0]``/``kv[0]`` hold f(y) on entry. ``stop`` is RUNNING unless
+    a solve failed (SOLVER_FAILED: the landscape's negative curvature beats
+    1/c) or two centres coincided at ROS2's second stage (COINCIDENT).
+    """
+    ci, cj, Kc, Dinv, w1, w2, w3, w4 = work
+    n = pos.shape[0]
+    gamma = 1.0 if method == ROS1 else GAMMA_ROS2
+    c = gamma * h / prm[P_XI]
+    m = kernels.contact_stiffness(pos, rad_before, H, Hinv, ortho, dim, offsets, partners, prm[P_EPS], ci, cj, Kc)
+    _block_jacobi(ci, cj, Kc, m, c, n, Dinv)
+    it = _pcg(ci, cj, Kc, m, c, Dinv, kp[0], kp[1], w1, w2, w3, w4, prm[P_CGTOL], int(prm[P_CGMAX]))
+    if it < 0:
+        return SOLVER_FAILED, offsets, partners
+    cnt[C_CGITER] += it
+    for i in range(n):
+        for a in range(3):
+            ypos[i, a] = pos[i, a] + h * kp[1, i, a]
+        yvol[i] = vol[i] + h * kv[0, i]
+    if method == ROS1:
+        return RUNNING, offsets, partners
+    # ROS2's second stage: f at the first stage's end point, less 2 k_1, through the same matrix
+    _, offsets, partners = _rhs(
+        ypos, yvol, radii, H, Hinv, ortho, dim, prm, skin, cell_size, ref_pos, ref_rad, r_buffer, offsets, partners,
+        kp[2], kv[2], fs, cnt, status, False,
+    )  # fmt: skip
+    if status[0] >= 0:
+        return COINCIDENT, offsets, partners
+    for i in range(n):
+        for a in range(3):
+            kp[2, i, a] -= 2.0 * kp[1, i, a]
+    it = _pcg(ci, cj, Kc, m, c, Dinv, kp[2], kp[3], w1, w2, w3, w4, prm[P_CGTOL], int(prm[P_CGMAX]))
+    if it < 0:
+        return SOLVER_FAILED, offsets, partners
+    cnt[C_CGITER] += it
+    for i in range(n):
+        for a in range(3):
+            ypos[i, a] = pos[i, a] + h * (1.5 * kp[1, i, a] + 0.5 * kp[3, i, a])
+        yvol[i] = vol[i] + 0.5 * h * (kv[0, i] + kv[2, i])
+    return RUNNING, offsets, partners
+
+
+@njit(cache=True, nogil=True)
+def _runge_kutta_stages(
+    A, bw, h, pos, vol, radii, H, Hinv, ortho, dim, prm, skin, cell_size, ref_pos, ref_rad, r_buffer,
+    offsets, partners, fs, cnt, kp, kv, ypos, yvol, status,
+):  # fmt: skip
+    """An explicit Runge-Kutta step (tableau ``A``, weights ``bw``) from y into (ypos, yvol).
+
+    ``kp[0]``/``kv[0]`` hold f(y) on entry; stages 1 .. S-1 go to ``kp[s]``/
+    ``kv[s]``. Returns (stop, energy at the last stage, offsets, partners):
+    stop is RUNNING, COINCIDENT or DIVERGED (a non-finite stage energy).
+    """
+    S = A.shape[0]
+    n = pos.shape[0]
+    e_s = 0.0
+    for s in range(1, S):
+        stage_state(A, s, h, pos, vol, kp, kv, ypos, yvol)
+        e_s, offsets, partners = _rhs(
+            ypos, yvol, radii, H, Hinv, ortho, dim, prm, skin, cell_size, ref_pos, ref_rad, r_buffer, offsets,
+            partners, kp[s], kv[s], fs, cnt, status, False,
+        )  # fmt: skip
+        if status[0] >= 0:
+            return COINCIDENT, e_s, offsets, partners
+        if not math.isfinite(e_s):
+            return DIVERGED, e_s, offsets, partners
+    for i in range(n):
+        for a in range(3):
+            acc = 0.0
+            for q in range(S):
+                acc += bw[q] * kp[q, i, a]
+            ypos[i, a] = pos[i, a] + h * acc
+        acc = 0.0
+        for q in range(S):
+            acc += bw[q] * kv[q, i]
+        yvol[i] = vol[i] + h * acc
+    return RUNNING, e_s, offsets, partners
+
+
+@njit(cache=True, nogil=True)
+def _embedded_error(be, h, kp, kv, vol, dim, rtol, mean_a, n_live):
+    """BS23's error estimate h sum_q be_q k_q, as an RMS over the live bubbles' dim + 1 components.
+
+    Displacements are in units of rtol <a>, volume changes in units of
+    rtol V_i; bubbles that vanished but are still in the arrays add nothing.
+    """
+    S = be.shape[0]
+    err2 = 0.0
+    sc_len = rtol * mean_a
+    for i in range(vol.shape[0]):
+        for a in range(dim):
+            acc = 0.0
+            for q in range(S):
+                acc += be[q] * kp[q, i, a]
+            err2 += (h * acc / sc_len) ** 2
+        acc = 0.0
+        for q in range(S):
+            acc += be[q] * kv[q, i]
+        sc_v = rtol * max(abs(vol[i]), 1e-12)
+        err2 += (h * acc / sc_v) ** 2
+    return math.sqrt(err2 / max(n_live * (dim + 1), 1))
+
+
+@njit(cache=True, nogil=True)
+def _step_displacements(pos, ypos, dprev):
+    """dprev <- the step's displacements ypos - pos; returns (max_i |d_i|^2, d . d_prev, d . d, d_prev . d_prev),
+    what the divergence tests read (the largest move, and whether steps alternate in sign while growing)."""
+    max_d2 = 0.0
+    dot = 0.0
+    dn2 = 0.0
+    dp2 = 0.0
+    for i in range(pos.shape[0]):
+        for a in range(3):
+            d = ypos[i, a] - pos[i, a]
+            dot += d * dprev[i, a]
+            dn2 += d * d
+            dp2 += dprev[i, a] * dprev[i, a]
+            dprev[i, a] = d
+        di2 = dprev[i, 0] ** 2 + dprev[i, 1] ** 2 + dprev[i, 2] ** 2
+        if di2 > max_d2:
+            max_d2 = di2
+    return max_d2, dot, dn2, dp2
+
+
+@njit(cache=True, nogil=True)
+def _after_step(
+    pos, vol, radii, rad_before, kv, H, Hinv, ortho, dim, prm, ref_pos, ref_rad, r_buffer, offsets, partners,
+    fs, cnt, removed, rem_info, n_removed, steps,
+):  # fmt: skip
+    """The events of an accepted step: removals of the bubbles whose volume reached zero, then (ripening) the
+    radii and <a> from the volumes and the ends of the run. Returns (stop, n_removed)."""
+    vanished = False
+    for i in range(vol.shape[0]):
+        if vol[i] <= 0.0 and rad_before[i] > 0.0:
+            vanished = True
+            break
+    if vanished:
+        # radii, <a> and the top two follow from the volumes below
+        n_removed, _, _ = remove_vanished_listed(
+            vol, pos, rad_before, radii, kv[1, :0], dim, H, Hinv, ortho, offsets, partners,
+            np.empty(0, dtype=np.int64), partners[:0], ref_pos, ref_rad, r_buffer, np.nan, removed, rem_info,
+            n_removed, fs[F_T], steps,
+        )  # fmt: skip
+        cnt[C_HAVEK1] = 0
+        if n_removed >= removed.shape[0] // 2:
+            return REMOVAL, n_removed
+    if prm[P_RIPEN] > 0.0:
+        mean_a, top1, top2 = radii_from_volumes(vol, radii, dim)
+        fs[F_MEANA] = mean_a
+        if top1 + top2 >= prm[P_HALFH] and _ends_run(pos, radii, H, Hinv, ortho, dim, prm, top1):
+            return SPANNING, n_removed
+        if vanished and pos.shape[0] - n_removed < prm[P_MINB]:
+            return TOO_FEW, n_removed
+    return RUNNING, n_removed
+
+
+@njit(cache=True, nogil=True)
 def advance(
-    method,
-    A,
-    bw,
-    be,
-    pos,
-    vol,
-    radii,
-    H,
-    Hinv,
-    ortho,
-    dim,
-    prm,
-    skin,
-    cell_size,
-    ref_pos,
-    ref_rad,
-    r_buffer,
-    offsets,
-    partners,
-    fs,
-    cnt,
-    kp,
-    kv,
-    ypos,
-    yvol,
-    rad_before,
-    dprev,
-    removed,
-    rem_info,
-    status,
-    max_steps,
-):
+    method, A, bw, be, pos, vol, radii, H, Hinv, ortho, dim, prm, skin, cell_size, ref_pos, ref_rad, r_buffer,
+    offsets, partners, fs, cnt, kp, kv, ypos, yvol, rad_before, dprev, removed, rem_info, status, max_steps,
+):  # fmt: skip
     """Advance up to ``max_steps`` accepted steps or until ``fs[F_TSTOP]``.
 
     Returns (steps, stop code, offsets, partners, n_removed). On exit with
     ``cnt[C_HAVEK1] == 1``, ``kp[0]``/``kv[0]`` hold f(y) and ``fs[F_ENERGY]``
-    the energy of the final state.
+    the energy of the final state. Euler has a loop of its own
+    (:func:`_euler_loop`, one fused pass a step); the other methods step here:
+    f(y), the stages (:func:`_runge_kutta_stages`, :func:`_rosenbrock_stages`),
+    BS23's step control, the divergence tests, then the step's events
+    (:func:`_after_step`).
     """
     if method == EULER:
         return _euler_loop(
-            pos,
-            vol,
-            radii,
-            H,
-            Hinv,
-            ortho,
-            dim,
-            prm,
-            skin,
-            cell_size,
-            ref_pos,
-            ref_rad,
-            r_buffer,
-            offsets,
-            partners,
-            fs,
-            cnt,
-            kp[0],
-            kv[0],
-            rad_before,
-            dprev,
-            removed,
-            rem_info,
-            status,
-            max_steps,
-        )
+            pos, vol, radii, H, Hinv, ortho, dim, prm, skin, cell_size, ref_pos, ref_rad, r_buffer, offsets,
+            partners, fs, cnt, kp[0], kv[0], rad_before, dprev, removed, rem_info, status, max_steps,
+        )  # fmt: skip
     n = pos.shape[0]
-    S = A.shape[0]
     steps = 0
     stop = RUNNING
     n_removed = 0
-    xi = prm[P_XI]
-    rtol = prm[P_RTOL]
     adaptive = method == BS23
     implicit = method == ROS1 or method == ROS2
     explicit_fixed = not adaptive and not implicit
     t_stop = fs[F_TSTOP]
-    # implicit work arrays (allocated once per call)
     cap = partners.shape[0] if implicit else 1
-    ci = np.empty(cap, dtype=np.int64)
-    cj = np.empty(cap, dtype=np.int64)
-    Kc = np.empty((cap, 3, 3))
-    Dinv = np.empty((n if implicit else 1, 3, 3))
-    w1 = np.empty((n if implicit else 1, 3))
-    w2 = np.empty_like(w1)
-    w3 = np.empty_like(w1)
-    w4 = np.empty_like(w1)
+    nw = n if implicit else 1
+    w1 = np.empty((nw, 3))
+    work = (np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64), np.empty((cap, 3, 3)),
+            np.empty((nw, 3, 3)), w1, np.empty_like(w1), np.empty_like(w1), np.empty_like(w1))  # fmt: skip
     e_s = 0.0
     h_nominal = 0.0
     radii_valid = False
     while True:
         if cnt[C_HAVEK1] == 0:
             fs[F_ENERGY], offsets, partners = _rhs(
-                pos,
-                vol,
-                radii,
-                H,
-                Hinv,
-                ortho,
-                dim,
-                prm,
-                skin,
-                cell_size,
-                ref_pos,
-                ref_rad,
-                r_buffer,
-                offsets,
-                partners,
-                kp[0],
-                kv[0],
-                fs,
-                cnt,
-                status,
-                radii_valid,
-            )
+                pos, vol, radii, H, Hinv, ortho, dim, prm, skin, cell_size, ref_pos, ref_rad, r_buffer, offsets,
+                partners, kp[0], kv[0], fs, cnt, status, radii_valid,
+            )  # fmt: skip
             radii_valid = True
             cnt[C_HAVEK1] = 1
             if status[0] >= 0:
@@ -1107,152 +1196,32 @@ def advance(
             clipped = True
         mean_a = fs[F_MEANA]
         rad_before[:] = radii  # radii of the current state y (valid here)
-        # ---------------------------------------------------------- stages
         if implicit:
-            gamma = 1.0 if method == ROS1 else GAMMA_ROS2
-            c = gamma * h / xi
-            m = kernels.contact_stiffness(
-                pos, rad_before, H, Hinv, ortho, dim, offsets, partners, prm[P_EPS], ci, cj, Kc
-            )
-            _block_jacobi(ci, cj, Kc, m, c, n, Dinv)
-            it = _pcg(ci, cj, Kc, m, c, Dinv, kp[0], kp[1], w1, w2, w3, w4, prm[P_CGTOL], int(prm[P_CGMAX]))
-            if it < 0:
-                stop = SOLVER_FAILED
-                break
-            cnt[C_CGITER] += it
-            if method == ROS1:
-                for i in range(n):
-                    for a in range(3):
-                        ypos[i, a] = pos[i, a] + h * kp[1, i, a]
-                    yvol[i] = vol[i] + h * kv[0, i]
-            else:
-                for i in range(n):
-                    for a in range(3):
-                        ypos[i, a] = pos[i, a] + h * kp[1, i, a]
-                    yvol[i] = vol[i] + h * kv[0, i]
-                _, offsets, partners = _rhs(
-                    ypos,
-                    yvol,
-                    radii,
-                    H,
-                    Hinv,
-                    ortho,
-                    dim,
-                    prm,
-                    skin,
-                    cell_size,
-                    ref_pos,
-                    ref_rad,
-                    r_buffer,
-                    offsets,
-                    partners,
-                    kp[2],
-                    kv[2],
-                    fs,
-                    cnt,
-                    status,
-                    False,
-                )
-                if status[0] >= 0:
-                    stop = COINCIDENT
-                    break
-                for i in range(n):
-                    for a in range(3):
-                        kp[2, i, a] -= 2.0 * kp[1, i, a]
-                it = _pcg(ci, cj, Kc, m, c, Dinv, kp[2], kp[3], w1, w2, w3, w4, prm[P_CGTOL], int(prm[P_CGMAX]))
-                if it < 0:
-                    stop = SOLVER_FAILED
-                    break
-                cnt[C_CGITER] += it
-                for i in range(n):
-                    for a in range(3):
-                        ypos[i, a] = pos[i, a] + h * (1.5 * kp[1, i, a] + 0.5 * kp[3, i, a])
-                    yvol[i] = vol[i] + 0.5 * h * (kv[0, i] + kv[2, i])
+            stop, offsets, partners = _rosenbrock_stages(
+                method, h, pos, vol, radii, rad_before, H, Hinv, ortho, dim, prm, skin, cell_size, ref_pos, ref_rad,
+                r_buffer, offsets, partners, fs, cnt, kp, kv, ypos, yvol, status, work,
+            )  # fmt: skip
         else:
-            failed = False
-            for s in range(1, S):
-                stage_state(A, s, h, pos, vol, kp, kv, ypos, yvol)
-                e_s, offsets, partners = _rhs(
-                    ypos,
-                    yvol,
-                    radii,
-                    H,
-                    Hinv,
-                    ortho,
-                    dim,
-                    prm,
-                    skin,
-                    cell_size,
-                    ref_pos,
-                    ref_rad,
-                    r_buffer,
-                    offsets,
-                    partners,
-                    kp[s],
-                    kv[s],
-                    fs,
-                    cnt,
-                    status,
-                    False,
-                )
-                if status[0] >= 0 or not math.isfinite(e_s):
-                    failed = True
+            stop, e_s, offsets, partners = _runge_kutta_stages(
+                A, bw, h, pos, vol, radii, H, Hinv, ortho, dim, prm, skin, cell_size, ref_pos, ref_rad, r_buffer,
+                offsets, partners, fs, cnt, kp, kv, ypos, yvol, status,
+            )  # fmt: skip
+        if stop != RUNNING:
+            break
+        if adaptive:
+            err = _embedded_error(be, h, kp, kv, vol, dim, prm[P_RTOL], mean_a, n - n_removed)
+            if not math.isfinite(err) or err > 1.0:
+                radii[:] = rad_before  # the stages left their own radii behind
+                cnt[C_REJECTED] += 1
+                fac = 0.2 if not math.isfinite(err) else max(0.2, 0.9 * err ** (-1.0 / 3.0))
+                fs[F_DT] = h * fac
+                if fs[F_DT] < prm[P_DTMIN]:
+                    stop = DT_UNDERFLOW
                     break
-            if failed:
-                stop = COINCIDENT if status[0] >= 0 else DIVERGED
-                break
-            for i in range(n):
-                for a in range(3):
-                    acc = 0.0
-                    for q in range(S):
-                        acc += bw[q] * kp[q, i, a]
-                    ypos[i, a] = pos[i, a] + h * acc
-                acc = 0.0
-                for q in range(S):
-                    acc += bw[q] * kv[q, i]
-                yvol[i] = vol[i] + h * acc
-            if adaptive:
-                # error in displacement (units of rtol * <a>) and in volume (units of rtol * V_i)
-                err2 = 0.0
-                sc_len = rtol * mean_a
-                for i in range(n):
-                    for a in range(dim):
-                        acc = 0.0
-                        for q in range(S):
-                            acc += be[q] * kp[q, i, a]
-                        err2 += (h * acc / sc_len) ** 2
-                    acc = 0.0
-                    for q in range(S):
-                        acc += be[q] * kv[q, i]
-                    sc_v = rtol * max(abs(vol[i]), 1e-12)
-                    err2 += (h * acc / sc_v) ** 2
-                # vanished bubbles still in the arrays contribute nothing and do not count
-                err = math.sqrt(err2 / max((n - n_removed) * (dim + 1), 1))
-                if not math.isfinite(err) or err > 1.0:
-                    radii[:] = rad_before  # the stages left their own radii behind
-                    cnt[C_REJECTED] += 1
-                    fac = 0.2 if not math.isfinite(err) else max(0.2, 0.9 * err ** (-1.0 / 3.0))
-                    fs[F_DT] = h * fac
-                    if fs[F_DT] < prm[P_DTMIN]:
-                        stop = DT_UNDERFLOW
-                        break
-                    continue
-                fs[F_DT] = h * min(5.0, max(0.2, 0.9 * err ** (-1.0 / 3.0) if err > 0.0 else 5.0))
-        # --------------------------------------------------- accepted step
-        max_d2 = 0.0
-        dot = 0.0
-        dn2 = 0.0
-        dp2 = 0.0
-        for i in range(n):
-            for a in range(3):
-                d = ypos[i, a] - pos[i, a]
-                dot += d * dprev[i, a]
-                dn2 += d * d
-                dp2 += dprev[i, a] * dprev[i, a]
-                dprev[i, a] = d
-            di2 = dprev[i, 0] ** 2 + dprev[i, 1] ** 2 + dprev[i, 2] ** 2
-            if di2 > max_d2:
-                max_d2 = di2
+                continue
+            fs[F_DT] = h * min(5.0, max(0.2, 0.9 * err ** (-1.0 / 3.0) if err > 0.0 else 5.0))
+        # the step is accepted unless it diverged
+        max_d2, dot, dn2, dp2 = _step_displacements(pos, ypos, dprev)
         if not math.isfinite(max_d2) or math.sqrt(max_d2) > prm[P_MAXDISP] * mean_a:
             stop = DIVERGED
             break
@@ -1272,64 +1241,25 @@ def advance(
             fs[F_T] += h
         steps += 1
         cnt[C_ACCEPTED] += 1
-        # FSAL: the last bs23 stage is f(y_new)
-        if adaptive:
-            kp[0, :, :] = kp[S - 1]
-            kv[0, :] = kv[S - 1]
+        if adaptive:  # first same as last: BS23's last stage is f(y_new)
+            kp[0, :, :] = kp[A.shape[0] - 1]
+            kv[0, :] = kv[A.shape[0] - 1]
             fs[F_ENERGY] = e_s
             cnt[C_HAVEK1] = 1
         else:
             cnt[C_HAVEK1] = 0
-        vanished = False
-        for i in range(n):
-            if vol[i] <= 0.0 and rad_before[i] > 0.0:
-                vanished = True
-                break
-        if vanished:
-            # radii, <a> and the top two follow from the volumes below
-            n_removed, _, _ = remove_vanished_listed(
-                vol, pos, rad_before, radii, kv[1, :0], dim, H, Hinv, ortho, offsets, partners,
-                np.empty(0, dtype=np.int64), partners[:0], ref_pos, ref_rad, r_buffer, np.nan, removed, rem_info,
-                n_removed, fs[F_T], steps,
-            )  # fmt: skip
-            cnt[C_HAVEK1] = 0
-            if n_removed >= removed.shape[0] // 2:
-                stop = REMOVAL
-                break
-        if prm[P_RIPEN] > 0.0:
-            mean_a, top1, top2 = radii_from_volumes(vol, radii, dim)
-            fs[F_MEANA] = mean_a
-            if top1 + top2 >= prm[P_HALFH] and _ends_run(pos, radii, H, Hinv, ortho, dim, prm, top1):
-                stop = SPANNING
-                break
-            if vanished and n - n_removed < prm[P_MINB]:
-                stop = TOO_FEW
-                break
+        stop, n_removed = _after_step(
+            pos, vol, radii, rad_before, kv, H, Hinv, ortho, dim, prm, ref_pos, ref_rad, r_buffer, offsets, partners,
+            fs, cnt, removed, rem_info, n_removed, steps,
+        )  # fmt: skip
+        if stop != RUNNING:
+            break
         radii_valid = True
     if cnt[C_HAVEK1] == 0 and stop != COINCIDENT and stop != DIVERGED:
         # leave f(y) and the energy of the final state for the caller (and the next step)
         fs[F_ENERGY], offsets, partners = _rhs(
-            pos,
-            vol,
-            radii,
-            H,
-            Hinv,
-            ortho,
-            dim,
-            prm,
-            skin,
-            cell_size,
-            ref_pos,
-            ref_rad,
-            r_buffer,
-            offsets,
-            partners,
-            kp[0],
-            kv[0],
-            fs,
-            cnt,
-            status,
-            radii_valid,
-        )
+            pos, vol, radii, H, Hinv, ortho, dim, prm, skin, cell_size, ref_pos, ref_rad, r_buffer, offsets, partners,
+            kp[0], kv[0], fs, cnt, status, radii_valid,
+        )  # fmt: skip
         cnt[C_HAVEK1] = 1
     return steps, stop, offsets, partners, n_removed
