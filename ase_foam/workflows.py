@@ -269,7 +269,8 @@ def ripen(
                 bar.update(dyn.get_time() - t)
                 t = dyn.get_time()
                 rate = (dyn.nsteps - steps0) / max(time.perf_counter() - wall0, 1e-9)
-                bar.set_postfix_str(f"N={len(dyn.atoms)} steps/s={rate:.3g}")
+                # no redraw of its own: a redraw per frame filled a piped log with ~250 bar lines a second
+                bar.set_postfix_str(f"N={len(dyn.atoms)} steps/s={rate:.3g}", refresh=False)
                 if interrupt.requested:
                     raise KeyboardInterrupt
     except KeyboardInterrupt:
