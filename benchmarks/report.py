@@ -573,6 +573,7 @@ MACHINE_RUNS = [  # the same measures on each machine the peers ran on: (column,
     ("Intel Xeon (AVX-512), code of 3ae5845-43a073a", "peers_intel_xeon.json"),
     ("AMD EPYC (Zen 3: AVX2, 512 KB L2), code of ed97849", "peers_amd_epyc_ed97849.json"),
     ("AMD EPYC (Zen 3), code of 445b7bd", "peers_amd_epyc_445b7bd.json"),
+    ("AMD EPYC (Zen 5: family 26, AVX-512, 1024 KB L2), code of b5ba3c9", "peers_amd_epyc_b5ba3c9.json"),
 ]
 
 
@@ -637,12 +638,18 @@ def machines_table(now: dict) -> list[str]:
         "The machine changes between sessions, and its model name does not say so: the goals were set, and "
         "the prose below was measured, on an Intel Xeon with AVX-512; the runs at ed97849 and 445b7bd on an "
         '"AMD EPYC" that was a Zen 3 (AVX2, 512 KB L2 per core, 32 MB L3), where the arithmetic vectorises '
-        'half as wide and a foam of N = 1e4 no longer fits in one core\'s L2; this run on an "AMD EPYC" of '
-        "family 26, a Zen 5 (AVX-512, 1 MB L2 per core, 32 MB L3), read off /proc/cpuinfo and sysfs, which "
-        "benchmarks/common.py now records with every run. The same measures on each (ns per bubble; ratios "
-        "within each run). On the Zen 5 the kernel is 1.6x faster than on the Zen 3 at N = 1e3-1e4 (32 "
-        "against 51 ns per bubble) and LAMMPS harmonic/cut 1.2-1.4x: LAMMPS takes 2.04-2.16x our time "
-        "here, against 1.61-1.97x there, and the Euler step at N = 1e4 48-54 against 86 ns (the full run, then the Euler rows re-timed at 11c1dc2). Each host is "
+        "half as wide and a foam of N = 1e4 no longer fits in one core's L2; the run at b5ba3c9 and "
+        'this one on an "AMD EPYC" of family 26, a Zen 5 (AVX-512, 1 MB L2 per core, 32 MB L3), read off '
+        "/proc/cpuinfo and sysfs, which benchmarks/common.py records with every run. The same measures on "
+        "each (ns per bubble; ratios within each run). On the Zen 5 at b5ba3c9 the kernel was 1.6x faster "
+        "than on the Zen 3 at N = 1e3-1e4 (32 against 51 ns per bubble) and LAMMPS harmonic/cut 1.2-1.4x: "
+        "LAMMPS took 2.04-2.16x our time there, against 1.61-1.97x on the Zen 3, and the Euler step at N = "
+        "1e4 48-54 against 86 ns (the full run, then the Euler rows re-timed at 11c1dc2). This run, on a "
+        "machine of the same model and a quiet host, ran the same kernel code (unchanged since b5ba3c9) "
+        "1.5-1.7x faster (20.7 against 32 ns at N = 1e3, 24 against 36 at 1e4, 28 against 47 at 1e5) and "
+        "LAMMPS 1.4-1.9x: LAMMPS "
+        "takes 1.91-2.12x our time, and where our time shrinks more than LAMMPS's, the fixed costs (a "
+        "call's Python, the shared L3 that two threads contend for) weigh more. Each host is "
         "also shared, and its load comes and goes: on the Zen 3 the same kernel took 74 then 51 ns at N = "
         "1e3 in two full runs an hour apart; here get_forces / kernel at N = 1e3 read 1.35x in this run "
         "against 1.16-1.20x in three interleaved runs in one process the same hour, and the shuffled / "
@@ -859,7 +866,8 @@ def peers_section(lines):
         "The list build searches its rows in the same blocks, and the Euler step's pass over the bubbles runs "
         "in them too. What limits each goal, measured:",
         "",
-        "* **1 (LAMMPS):** reached on the Zen 5 of this run (2.04-2.16x), not on the Zen 3 of the earlier "
+        "* **1 (LAMMPS):** reached at N = 1e4 in this run (2.12x; 1.97x at N = 1e3, 1.91x at 1e5) and at "
+        "every N on the Zen 5 at b5ba3c9 (2.04-2.16x), not on the Zen 3 of the earlier "
         "AMD runs (1.61-1.97x), where our kernel took 1.6x longer and LAMMPS 1.2-1.4x (N = 1e3-1e4). What "
         "limits it: the scalar gather and scatter (each listed pair loads two positions and stores two "
         "forces) and the buffer pairs (about a third of the listed pairs) evaluated for nothing. Measured and "
@@ -877,7 +885,7 @@ def peers_section(lines):
         "arithmetic ~7, the scatter ~10.5 (the partners' part ~7); at N = 1e5 in one block 19.6, 5-7 and "
         "13-15. The four blocks that make results independent of the thread count cost ~2-4 ns per bubble "
         "on one thread at N = 1e5 (the spill and its serial join, 40-42 against 44-46 ns).",
-        "* **2 (the ripening step):** 60 ns reached on the Zen 5 of this run (48 ns; 54 in the full run at b5ba3c9), not on the Zen 3 (86 ns); the goal's other form, the flux costing at most 30% on top of the forces, on neither (1.36-1.46x and 1.61x the step without ripening). Most of the step is the flux kernel, which costs ~8 ns per bubble more "
+        "* **2 (the ripening step):** 60 ns reached on the Zen 5 (34 ns in this run; 48 at 11c1dc2, 54 in the full run at b5ba3c9), not on the Zen 3 (86 ns); the goal's other form, the flux costing at most 30% on top of the forces, on neither (1.45x in this run, 1.36-1.46x and 1.61x the step without ripening before). Most of the step is the flux kernel, which costs ~8 ns per bubble more "
         "than the force kernel (the contact area, the radii and 1/a gathers, in the same gather loop as the "
         "separations, and the flux scatter). The pass over the bubbles costs ~9 ns with ripening. It computes "
         "the rate law and each chunk's cube roots (plain arithmetic within 1 ulp) first, in a 256-row loop "
@@ -954,7 +962,10 @@ def peers_section(lines):
         "ratio grew as the Z-ordered call got faster (its own time is unchanged). Measured and not adopted "
         "(at 1a379d4): comparing the user's rows with a copy in their own order (one flat, vectorised pass) "
         "and scattering them to the sorted rows by the inverse order, instead of the gather: 5.8 against "
-        "5.3 ns per bubble at N = 1e5 for a random order, measured alone (8.7 against 10.5 at N = 1e6).",
+        "5.3 ns per bubble at N = 1e5 for a random order, measured alone (8.7 against 10.5 at N = 1e6). "
+        "What limits it: the two permutations cost ~5.5-6 ns per bubble at N = 1e5 (one thread, interleaved "
+        "in one process at b6a4002: 33.3 and 32.6 ns per bubble Z-ordered, 38.5 and 38.8 shuffled, "
+        "1.16-1.19x), random accesses to 2.4 MB arrays in the L3; 1.1x of a 33 ns call leaves them 3.3 ns.",
         "* **5 (threads):** the kernels, the list build's search, the calculator's positions pass, FIRE's "
         "three fused passes (the largest force and the dot products; the kick and |v|; the mixing, the move "
         "and the list's excursion) and the Euler step's "
@@ -977,14 +988,25 @@ def peers_section(lines):
         "37.7-41.5 in an interleaved A/B): its ratio fell as its one-thread time did (66 -> 61 ns). What FIRE "
         "adds to the kernel, its vector passes and rebuilds, goes only 13.6 -> 11.5 ns per bubble on 2 threads: "
         "the passes stream ~28 MB a step at N = 1e5 (counting the arrays each reads and writes) through the "
-        "shared L3. Measured and reverted: FIRE 2.0's step in two passes (1a379d4), the norm of the kicked "
+        "shared L3. In the run at b6a4002 shown above, on a quiet host where one thread ran the unchanged "
+        "kernel 1.5-1.7x faster than at b5ba3c9, two threads gained less (the kernel 1.62x, FIRE 1.29x): a "
+        "compute-bound loop (twelve independent multiply-add chains a thread) takes the same time on one "
+        "thread and on two, so the two cores are not SMT siblings; what the threads share is the L3 and "
+        "the memory behind it, and at N = 1e5 (~10 MB of positions, forces, list and radii, against 1 MB of "
+        "L2 a core) the loops wait on them. Measured and reverted: FIRE 2.0's step in two passes (1a379d4), the norm of the kicked "
         "velocity |v + dt F| taken from the first pass's sums, (v.v + 2 dt F.v) + dt^2 F.F (no term cancels "
         "where FIRE 2.0 uses it: F.v > 0, or v = 0), and the kick made in the move's pass. It saved 3-4% of "
         "the step (interleaved A/B: one thread 59.3 -> 57.2 ns per bubble at N = 1e5, 48.8 -> 47.4 at 1e4; 2 "
         "threads 33.9 -> 32.6), but its round-off moved every FIRE-relaxed state, and four tests that depend "
         "on the exact minimum reached failed (two shear tests' tolerances, the README's Euler step past its "
         "stability limit on the new minimum, and a CG run that wandered at the round-off floor, which CG now "
-        "detects). At 1a379d4, on a quiet host, a run gave the kernel 1.84x, get_forces 1.92x, FIRE (two "
+        "detects). Remade bit for bit in the sixteenth session (the first pass also sums the kicked |v|^2 "
+        "for the dt FIRE 2.0 takes after F.v > 0, and, in one variant, for the uphill step from rest; every "
+        "state unchanged, compared bit for bit after 303 steps at N = 4e4 on 1 and 2 threads): on the Zen 5 "
+        "it gained nothing (FIRE from a random start at N = 1e5, interleaved A/B runs: one thread 83.4-86.7 "
+        "against 84.8-89.9 ns per bubble, two threads 50.8-63.7 against 52.6-64.9), as the first pass's "
+        "extra sums cost what the saved pass had (the vectors at N = 1e5 sit in the L3); reverted. "
+        "At 1a379d4, on a quiet host, a run gave the kernel 1.84x, get_forces 1.92x, FIRE (two "
         "passes) 1.87x and the Euler step 1.83x, the first run with all four above 1.7x. At fcae36b (the "
         "same kernels, calculator and Euler step; FIRE's three passes again) four runs within 15 minutes, "
         "on a host whose load came and went (one round's kernel took 74 ns on one thread, against 44-47), "
