@@ -1070,7 +1070,15 @@ def step_parts_text() -> str:
         "partner rows of the entry 64 ahead (an LLVM prefetch; the same results), which took the flux kernel "
         "at N = 1e6 from 88 to 76 ns and the force kernel from 68 to 61 on the Intel Xeon (at N = 1e5 it gains "
         "nothing; on the Zen 5 a prefetch from N = 2e4 on gained nothing at 1e5 either, 40.7 -> 41.3 ns for "
-        "the force kernel, and cost 9% at 5e4, measured interleaved in one process). "
+        "the force kernel, and cost 9% at 5e4, measured interleaved in one process). On the Zen 5 at "
+        "08b8756 the prefetch takes the flux kernel at N = 1e6 from 57.7 to 41.9 ns; its distance matters "
+        "little (32, 64, 128, 256 entries: 42.5, 41.6-43.1, 41.5-42.8, 41.6-42.4 ns, alternated), and "
+        "prefetching the force and flux rows that the scatter adds to as well cost more than it saved "
+        "(44.8 ns; not adopted). What limits the ratio: the memory traffic of the kernel and of the bubble "
+        "pass, and the extra rebuild of the larger foam, ~3 ns per bubble-step here, without which it "
+        "would be ~1.48x (no removals). The rebuild test is global (the two largest excursions of the "
+        "foam, wherever they are); a test of the pairs whose excursions add up past the buffer, against "
+        "their actual distance, would make the rebuilds' rate independent of N (not built). "
         "Removals: each step with vanishing rattlers scales every volume, radius and 1/a, one blocked pass "
         "of products over the foam (~1.5 ns per bubble)." + compaction_text(small, big)
     )
