@@ -1074,11 +1074,12 @@ def step_parts_text() -> str:
         "08b8756 the prefetch takes the flux kernel at N = 1e6 from 57.7 to 41.9 ns; its distance matters "
         "little (32, 64, 128, 256 entries: 42.5, 41.6-43.1, 41.5-42.8, 41.6-42.4 ns, alternated), and "
         "prefetching the force and flux rows that the scatter adds to as well cost more than it saved "
-        "(44.8 ns; not adopted). What limits the ratio: the memory traffic of the kernel and of the bubble "
-        "pass, and the extra rebuild of the larger foam, ~3 ns per bubble-step here, without which it "
-        "would be ~1.48x (no removals). The rebuild test is global (the two largest excursions of the "
-        "foam, wherever they are); a test of the pairs whose excursions add up past the buffer, against "
-        "their actual distance, would make the rebuilds' rate independent of N (not built). "
+        "(44.8 ns; not adopted). What limits the ratio is memory: the flux kernel and the bubble pass, "
+        "without the rebuilds and removals, take ~50 against ~33 ns (1.54x; the kernel alone 1.52x), DRAM "
+        "against cache. The larger foam also rebuilds more often, as the rebuild test is global (the two "
+        "largest excursions of the foam, wherever they are): ~3 ns per bubble-step here. A test of the "
+        "pairs whose excursions add up past the buffer, against their actual distance, would take the "
+        "rebuilds' rate off N, but would speed N = 1e4 as well, leaving the ratio near 1.54x (not built). "
         "Removals: each step with vanishing rattlers scales every volume, radius and 1/a, one blocked pass "
         "of products over the foam (~1.5 ns per bubble)." + compaction_text(small, big)
     )
