@@ -549,6 +549,8 @@ def minimize(
     steps: int = 10_000_000,
     variant: str = "fire2",
     precondition: bool = True,
+    stalled_fmax: float | None = None,
+    stalled_steps: int = 100_000,
     **fire_kwargs,
 ) -> MinimizeResult:
     """Relax ``atoms`` in place to max |F_i| < ``fmax``.
@@ -567,6 +569,13 @@ def minimize(
         Budget of FIRE steps plus CG iterations.
     precondition : bool
         Jacobi-precondition CG (see :class:`CG`).
+    stalled_fmax, stalled_steps : float or None, int
+        Where CG stalls with max |F_i| already below ``stalled_fmax``, the
+        FIRE that takes over gets at most ``stalled_steps`` (default 1e5)
+        instead of the rest of the budget: from there FIRE either finishes in
+        a few thousand steps or crawls along a flat direction that no budget
+        finishes (the caller decides what such a minimum is worth). None
+        (default): the rest of the budget.
     variant, fire_kwargs
         Passed to :class:`~ase_foam.optimize.FIRE`.
     """
@@ -585,8 +594,11 @@ def minimize(
     cg.run(fmax=fmax, steps=max(steps - fire.nsteps, 0))
     if cg.converged_ or cg.stop_reason == "steps":
         return MinimizeResult(cg.stop_reason, int(fire.nsteps), int(cg.nsteps))
+    budget = max(steps - fire.nsteps - cg.nsteps, 0)
+    if stalled_fmax is not None and float(np.sqrt((atoms.get_forces() ** 2).sum(axis=1)).max()) < stalled_fmax:
+        budget = min(budget, int(stalled_steps))
     rescue = FIRE(atoms, variant=variant, **fire_kwargs)
-    rescue.run(fmax=fmax, steps=max(steps - fire.nsteps - cg.nsteps, 0))
+    rescue.run(fmax=fmax, steps=budget)
     return MinimizeResult(
         rescue.stop_reason or "steps", int(fire.nsteps + rescue.nsteps), int(cg.nsteps), handed_back=True
     )

@@ -39,6 +39,7 @@ with a frame when ``trajectory`` is given, and every frame is a restart point
 from __future__ import annotations
 
 import os
+import warnings
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO
@@ -114,6 +115,19 @@ class QuasistaticRipening(StopReason, MolecularDynamics):
         Append to an existing trajectory (resume) instead of overwriting it.
     fire_steps : int
         Budget of minimiser steps per minimum.
+    fmax_floor : float or None
+        A minimisation that ends short of ``fmax`` (its step budget used up,
+        or stalled) is accepted where max |F_i| is below this (default 1e-8,
+        100 x the default ``fmax``): the step is counted in ``loose_minima``
+        and a warning names it. A bubble with fewer than d + 1 contacts is
+        not held rigidly, and can crawl towards its minimum along a flat
+        (quartic) direction that no step budget finishes: a 3D QR run at
+        N = 1000 met one at t = 201.4 (max |F_i| = 3e-9 on a bubble with 3
+        contacts after 1e7 steps). Where CG stalls below the floor, the FIRE
+        that takes over gets 1e5 steps rather than the rest of ``fire_steps``
+        (see :func:`~ase_foam.minimize.minimize`'s ``stalled_fmax``): that
+        step took ~10 s instead of ~8 min. Above the floor, or with None, the
+        run stops with an error naming the bubble.
     stop_rule : {"contacts", "radii"}
         "contacts" (default, the paper's rule): the run ends when a pair of
         bubbles overlaps through two periodic images at once (stop reason
@@ -141,8 +155,11 @@ class QuasistaticRipening(StopReason, MolecularDynamics):
         append_trajectory: bool = False,
         fire_steps: int = 10_000_000,
         stop_rule: str = "contacts",
+        fmax_floor: float | None = 1e-8,
     ):
         _check_positive(dt=dt, fmax=fmax, switch_fmax=switch_fmax)
+        if fmax_floor is not None and not (np.isfinite(fmax_floor) and fmax_floor > 0):
+            raise ValueError(f"fmax_floor={fmax_floor!r}: must be finite and > 0, or None (no loose minima)")
         self.stop_rule = check_stop_rule(stop_rule)
         if not (np.isfinite(alpha) and alpha >= 0):
             raise ValueError(f"alpha={alpha!r}: must be finite and >= 0")
@@ -163,6 +180,8 @@ class QuasistaticRipening(StopReason, MolecularDynamics):
         self.minimizer, self.variant, self.switch_fmax = minimizer, variant, float(switch_fmax)
         self.properties = tuple(properties)
         self.fire_steps = int(fire_steps)
+        self.fmax_floor = None if fmax_floor is None else float(fmax_floor)
+        self.loose_minima: list[tuple[float, float]] = []  # (time, max |F_i|) of the minima accepted above fmax
         self.time = float(atoms.info.get("time", 0.0))
         self.nsteps = int(atoms.info.get("step", 0))
         self.box = box_of(atoms)
@@ -230,6 +249,7 @@ class QuasistaticRipening(StopReason, MolecularDynamics):
             "min_bubbles": self.min_bubbles,
             "epsilon": float(self.calc.parameters["epsilon"]),
             "stop_rule": self.stop_rule,
+            "fmax_floor": self.fmax_floor,
         }
 
     @classmethod
@@ -277,15 +297,41 @@ class QuasistaticRipening(StopReason, MolecularDynamics):
             switch_fmax=self.switch_fmax,
             steps=self.fire_steps,
             variant=self.variant,
+            stalled_fmax=self.fmax_floor,  # a stall below the floor is a loose minimum: no FIRE crawl after it
         )
         if not res.converged:
-            raise RuntimeError(
-                f"QR minimisation at t = {self.time:g} ended '{res.reason}' after {res.steps} steps "
-                f"without reaching max|F| < {self.fmax:g}; raise fire_steps or check the foam"
-            )
+            self._accept_or_raise(res)
         self.fire_steps_total += res.fire_steps
         self.cg_steps_total += res.cg_steps
         self.last_work = (res.fire_steps, res.cg_steps)
+
+    def _accept_or_raise(self, res) -> None:
+        """A minimisation that ended short of fmax: a loose minimum below ``fmax_floor``, else an error."""
+        forces = self.atoms.get_forces()
+        norms = np.sqrt((forces**2).sum(axis=1))
+        worst = int(np.argmax(norms))
+        f_top = float(norms[worst])
+        if self.fmax_floor is not None and f_top < self.fmax_floor:
+            self.loose_minima.append((self.time, f_top))
+            warnings.warn(
+                f"QR minimum at t = {self.time:g} accepted at max|F| = {f_top:.2g} (fmax {self.fmax:g}, floor "
+                f"{self.fmax_floor:g}; the minimiser ended '{res.reason}' after {res.steps} steps): "
+                f"{self._bubble_note(worst)}",
+                stacklevel=3,
+            )
+            return
+        raise RuntimeError(
+            f"QR minimisation at t = {self.time:g} ended '{res.reason}' after {res.steps} steps at max|F| = "
+            f"{f_top:.2g}, short of fmax = {self.fmax:g} and of fmax_floor = {self.fmax_floor}: "
+            f"{self._bubble_note(worst)}; raise fire_steps or fmax_floor, or check the foam"
+        )
+
+    def _bubble_note(self, i: int) -> str:
+        """Which bubble carries the largest force, and its contacts (fewer than d + 1: not held rigidly)."""
+        z = int(self.calc.get_coordination(self.atoms)[i])
+        tag = int(self.atoms.get_tags()[i])
+        a = float(self.atoms.arrays[RADII][i])
+        return f"the largest force is on bubble {i} (id {tag}, radius {a:.3g}) with {z} contacts"
 
     def _state(self):
         """The validated arrays of the current state, neighbour list up to date."""
@@ -601,7 +647,7 @@ class ImplicitRipening(QuasistaticRipening):
 
     def todict(self) -> dict:
         d = QuasistaticRipening.todict(self)
-        for key in ("fmax", "minimizer", "variant", "switch_fmax"):
+        for key in ("fmax", "minimizer", "variant", "switch_fmax", "fmax_floor"):
             d.pop(key)
         d.update(type=self.kind, xi=self.xi, frame_dt=self.dt, atol=self.atol, h_min=self.h_min, h_max=self.h_max)
         d["order"] = self.order

@@ -230,3 +230,37 @@ def test_cg_that_makes_no_progress_stops_as_stalled_and_fire_finishes():
     assert res.converged and res.handed_back and res.cg_steps < 5 * CG_PATIENCE
     f = brute_force(again.positions, again.arrays["radii"], again.cell.array, 2)["forces"]
     assert np.linalg.norm(f, axis=1).max() < 1e-10
+    # a stall below stalled_fmax bounds the FIRE that takes over (a stall above it does not): the same stall
+    bounded = minimize(_cg_floor_state(), fmax=1e-10, switch_fmax=1e-5, steps=50_000, stalled_fmax=1.0, stalled_steps=3)
+    assert not bounded.converged and bounded.reason == "steps" and bounded.handed_back
+    assert bounded.cg_steps == res.cg_steps and bounded.fire_steps == res.fire_steps - rescue_steps(res) + 3
+    unbounded = minimize(_cg_floor_state(), fmax=1e-10, switch_fmax=1e-5, steps=50_000, stalled_fmax=1e-12)
+    assert unbounded.converged and (unbounded.fire_steps, unbounded.cg_steps) == (res.fire_steps, res.cg_steps)
+
+
+def rescue_steps(res) -> int:
+    """The FIRE steps after CG of a handed-back minimisation: its first FIRE stops at switch_fmax."""
+    first = FIRE(_cg_floor_state())
+    first.run(fmax=1e-5, steps=50_000)
+    return res.fire_steps - int(first.nsteps)
+
+
+def test_qr_accepts_a_minimum_short_of_fmax_only_below_its_floor(minimum3d, tmp_path):
+    """A minimisation that runs out of steps: below fmax_floor the step stands, counted and warned of; above it,
+    or with no floor, the run stops with an error naming the bubble that carries the largest force."""
+    budget = dict(dt=0.2, fire_steps=20)  # 20 steps cannot reach 1e-10 after a ripening step
+    qr = QuasistaticRipening(fresh(minimum3d), fmax_floor=1.0, trajectory=tmp_path / "loose.traj", **budget)
+    with pytest.warns(UserWarning, match=r"accepted at max\|F\| = .* with \d+ contacts"):
+        qr.run(1)
+    assert len(qr.loose_minima) == 1
+    t, f_top = qr.loose_minima[0]
+    assert t == pytest.approx(0.2) and qr.fmax < f_top < 1.0
+    assert f_top == pytest.approx(np.linalg.norm(qr.atoms.get_forces(), axis=1).max())
+    assert fio.read(tmp_path / "loose.traj", -1).info["dynamics"]["fmax_floor"] == 1.0
+    assert QuasistaticRipening.resume(tmp_path / "loose.traj").fmax_floor == 1.0
+    for floor in (None, 1e-12):
+        strict = QuasistaticRipening(fresh(minimum3d), fmax_floor=floor, **budget)
+        with pytest.raises(RuntimeError, match=r"ended 'steps' after 20 steps .* largest force is on bubble \d+"):
+            strict.run(1)
+    with pytest.raises(ValueError, match="fmax_floor"):
+        QuasistaticRipening(fresh(minimum3d), fmax_floor=-1.0)
