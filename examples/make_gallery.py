@@ -96,7 +96,8 @@ def main():
         "    that leave QR statistics unchanged while viscous foams recover slowly. The *exponents* need the paper's",
         "    scale: with 110 time units of window the statistics cut stops the MSDs at tau ~ 3, still in the ballistic",
         "    regime (exponents near 2); the paper's exponents (1.36, 0.88) are those of the quasistatic and",
-        "    xi = 1e-4 limit, fitted at lags up to ~10.",
+        "    xi = 1e-4 limit, fitted at lags up to ~10. At the paper's scale the stress exponent depends on where",
+        "    it is read: see [where the stress exponent is read](paper.md#where-the-stress-exponent-is-read).",
         "",
     ]
     for scale in extra:
