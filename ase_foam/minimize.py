@@ -570,12 +570,14 @@ def minimize(
     precondition : bool
         Jacobi-precondition CG (see :class:`CG`).
     stalled_fmax, stalled_steps : float or None, int
-        Where CG stalls with max |F_i| already below ``stalled_fmax``, the
-        FIRE that takes over gets at most ``stalled_steps`` (default 1e5)
-        instead of the rest of the budget: from there FIRE either finishes in
-        a few thousand steps or crawls along a flat direction that no budget
-        finishes (the caller decides what such a minimum is worth). None
-        (default): the rest of the budget.
+        Where CG stalls, the FIRE that takes over gets at most
+        ``stalled_steps`` (default 1e5) once max |F_i| is below
+        ``stalled_fmax``, instead of the rest of the budget: from there FIRE
+        either finishes in a few thousand steps or crawls along a flat
+        direction that no budget finishes (the caller decides what such a
+        minimum is worth). The steps are those of one FIRE run to ``fmax``
+        wherever that finishes within the bound. None (default): the rest of
+        the budget.
     variant, fire_kwargs
         Passed to :class:`~ase_foam.optimize.FIRE`.
     """
@@ -595,9 +597,17 @@ def minimize(
     if cg.converged_ or cg.stop_reason == "steps":
         return MinimizeResult(cg.stop_reason, int(fire.nsteps), int(cg.nsteps))
     budget = max(steps - fire.nsteps - cg.nsteps, 0)
-    if stalled_fmax is not None and float(np.sqrt((atoms.get_forces() ** 2).sum(axis=1)).max()) < stalled_fmax:
-        budget = min(budget, int(stalled_steps))
     rescue = FIRE(atoms, variant=variant, **fire_kwargs)
+    if stalled_fmax is not None and stalled_fmax > fmax:
+        # to stalled_fmax on the budget, then at most stalled_steps on towards fmax: the same steps as one run
+        # (FIRE's state carries over), cut short only where the second leg would have crawled on
+        if float(np.sqrt((atoms.get_forces() ** 2).sum(axis=1)).max()) >= stalled_fmax:
+            rescue.run(fmax=stalled_fmax, steps=budget)
+            if rescue.stop_reason != "converged":
+                return MinimizeResult(rescue.stop_reason or "steps", int(fire.nsteps + rescue.nsteps),
+                                      int(cg.nsteps), handed_back=True)  # fmt: skip
+            budget -= int(rescue.nsteps)
+        budget = min(budget, int(stalled_steps))
     rescue.run(fmax=fmax, steps=budget)
     return MinimizeResult(
         rescue.stop_reason or "steps", int(fire.nsteps + rescue.nsteps), int(cg.nsteps), handed_back=True

@@ -123,11 +123,12 @@ class QuasistaticRipening(StopReason, MolecularDynamics):
         not held rigidly, and can crawl towards its minimum along a flat
         (quartic) direction that no step budget finishes: a 3D QR run at
         N = 1000 met one at t = 201.4 (max |F_i| = 3e-9 on a bubble with 3
-        contacts after 1e7 steps). Where CG stalls below the floor, the FIRE
-        that takes over gets 1e5 steps rather than the rest of ``fire_steps``
-        (see :func:`~ase_foam.minimize.minimize`'s ``stalled_fmax``): that
-        step took ~10 s instead of ~8 min. Above the floor, or with None, the
-        run stops with an error naming the bubble.
+        contacts after 1e7 steps). Once below the floor, the FIRE that takes
+        over after a CG stall gets at most 1e5 more steps rather than the
+        rest of ``fire_steps`` (:func:`~ase_foam.minimize.minimize`'s
+        ``stalled_fmax``; the same steps as before wherever FIRE finished
+        within them): such a step took ~10 s instead of ~8 min. Above the
+        floor, or with None, the run stops with an error naming the bubble.
     stop_rule : {"contacts", "radii"}
         "contacts" (default, the paper's rule): the run ends when a pair of
         bubbles overlaps through two periodic images at once (stop reason

@@ -58,7 +58,11 @@ def analyse(trajectories: list[FoamTrajectory], t_min: float) -> dict:
     out = {}
     for cls in (StrainMSD, StressMSD):
         m = cls(trajectories, t_min=t_min).run()
-        fit = m.fit()
+        try:
+            fit = m.fit()
+            si_fit = {"exponent": fit.exponent, "tau": list(fit.xrange), "r2": fit.r2}
+        except ValueError as exc:  # a run too short for the SI's window: the local slopes still say something
+            si_fit = {"error": str(exc)}
         per_run = []
         for t in trajectories:
             one = cls(t, t_min=t_min).run()
@@ -66,7 +70,7 @@ def analyse(trajectories: list[FoamTrajectory], t_min: float) -> dict:
         lag, msd = np.asarray(m.results.uncut_lagtimes), np.asarray(m.results.uncut_msd)
         top = 1.0 if cls is StrainMSD else 10**-0.5  # the strain's last decade, the stress's half decade below it
         out[cls.__name__] = {
-            "si_fit": {"exponent": fit.exponent, "tau": list(fit.xrange), "r2": fit.r2},
+            "si_fit": si_fit,
             "si_windows_at": {tm: fit_over(lag, msd, tm / 10, tm * top) for tm in TAU_MAX if tm * top <= lag.max()},
             "tau_max": float(m.results.tau_max),
             "local": local_slopes(np.asarray(m.results.uncut_lagtimes), np.asarray(m.results.uncut_msd)),
@@ -90,6 +94,8 @@ def draw(results: dict, path: Path) -> None:
                 ax.plot([np.sqrt(lo * hi) for lo, hi, _ in rows], [s for *_, s in rows], "-", color=color, lw=0.6,
                         alpha=0.5)  # fmt: skip
             ax.axvline(d["tau_max"], ls=":", color=color, lw=1, label=f"{label}, tau_max of the SI's statistics rule")
+            if "tau" not in d["si_fit"]:
+                continue
             lo, hi = d["si_fit"]["tau"]
             ax.errorbar(np.sqrt(lo * hi), d["si_fit"]["exponent"], xerr=[[np.sqrt(lo * hi) - lo], [hi - np.sqrt(lo * hi)]],
                         fmt="s", color=color, mfc="white", capsize=3, label=f"{label}, the SI's fit window")  # fmt: skip
@@ -118,7 +124,10 @@ def main() -> None:
         for name in ("StrainMSD", "StressMSD"):
             d = results[label][name]
             f = d["si_fit"]
-            print(f"{label} {name}: SI fit {f['exponent']:.3f} over tau {f['tau'][0]:.3g}-{f['tau'][1]:.3g}")
+            if "error" in f:
+                print(f"{label} {name}: no SI fit ({f['error']})")
+            else:
+                print(f"{label} {name}: SI fit {f['exponent']:.3f} over tau {f['tau'][0]:.3g}-{f['tau'][1]:.3g}")
             print("   the SI's window at tau_max = " + ", ".join(f"{k:g}: {v:.3f}" for k, v in d["si_windows_at"].items()
                                                                if v is not None))  # fmt: skip
             for lo, hi, s in d["local"]:

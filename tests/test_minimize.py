@@ -236,6 +236,11 @@ def test_cg_that_makes_no_progress_stops_as_stalled_and_fire_finishes():
     assert bounded.cg_steps == res.cg_steps and bounded.fire_steps == res.fire_steps - rescue_steps(res) + 3
     unbounded = minimize(_cg_floor_state(), fmax=1e-10, switch_fmax=1e-5, steps=50_000, stalled_fmax=1e-12)
     assert unbounded.converged and (unbounded.fire_steps, unbounded.cg_steps) == (res.fire_steps, res.cg_steps)
+    # a floor between the stall and fmax: FIRE in two legs, the steps and the minimum of one run, bit for bit
+    legs = _cg_floor_state()
+    two = minimize(legs, fmax=1e-10, switch_fmax=1e-5, steps=50_000, stalled_fmax=2e-10, stalled_steps=10**6)
+    assert two.converged and (two.fire_steps, two.cg_steps) == (res.fire_steps, res.cg_steps)
+    assert np.array_equal(legs.positions, again.positions)
 
 
 def rescue_steps(res) -> int:
