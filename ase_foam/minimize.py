@@ -601,7 +601,7 @@ def minimize(
     if stalled_fmax is not None and stalled_fmax > fmax:
         # to stalled_fmax on the budget, then at most stalled_steps on towards fmax: the same steps as one run
         # (FIRE's state carries over), cut short only where the second leg would have crawled on
-        if float(np.sqrt((atoms.get_forces() ** 2).sum(axis=1)).max()) >= stalled_fmax:
+        if _max_force(atoms.get_forces(), n_blocks(len(atoms))) >= stalled_fmax:
             rescue.run(fmax=stalled_fmax, steps=budget)
             if rescue.stop_reason != "converged":
                 return MinimizeResult(rescue.stop_reason or "steps", int(fire.nsteps + rescue.nsteps),

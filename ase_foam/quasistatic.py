@@ -298,7 +298,7 @@ class QuasistaticRipening(StopReason, MolecularDynamics):
             switch_fmax=self.switch_fmax,
             steps=self.fire_steps,
             variant=self.variant,
-            stalled_fmax=self.fmax_floor,  # a stall below the floor is a loose minimum: no FIRE crawl after it
+            stalled_fmax=self.fmax_floor,  # below the floor FIRE's crawl after a CG stall is bounded
         )
         if not res.converged:
             self._accept_or_raise(res)
