@@ -27,6 +27,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ase_foam.analysis import FoamTrajectory, StrainMSD, StressMSD  # noqa: E402
+from ase_foam.analysis.rheology import fit_power_law  # noqa: E402
 
 PAPER = {"StrainMSD": (1.36, 0.04), "StressMSD": (0.88, 0.08)}  # exponent and the SI's stated uncertainty
 WINDOW_DECADES = 0.5
@@ -36,21 +37,22 @@ TAU_MAX = (25.0, 50.0, 100.0, 150.0, 200.0, 300.0)  # the SI's windows placed at
 
 def local_slopes(lag: np.ndarray, msd: np.ndarray) -> list[tuple[float, float, float]]:
     """(tau_lo, tau_hi, slope) of log msd on log lag over [tau_lo, 10^0.5 tau_lo], for each start in STARTS."""
-    ok = (lag > 0) & np.isfinite(msd) & (msd > 0)
-    lag, msd = lag[ok], msd[ok]
     rows = []
     for lo in STARTS:
         hi = lo * 10**WINDOW_DECADES
-        sel = (lag >= lo) & (lag <= hi)
-        if hi <= lag.max() and sel.sum() >= 3:
-            rows.append((lo, hi, float(np.polyfit(np.log(lag[sel]), np.log(msd[sel]), 1)[0])))
+        slope = fit_over(lag, msd, lo, hi) if hi <= np.max(lag) else None
+        if slope is not None:
+            rows.append((lo, hi, slope))
     return rows
 
 
 def fit_over(lag: np.ndarray, msd: np.ndarray, lo: float, hi: float) -> float | None:
     """The slope of log msd on log lag over [lo, hi] (None with fewer than 3 lags there)."""
-    sel = (lag >= lo * (1 - 1e-12)) & (lag <= hi * (1 + 1e-12)) & (msd > 0)
-    return float(np.polyfit(np.log(lag[sel]), np.log(msd[sel]), 1)[0]) if sel.sum() >= 3 else None
+    try:
+        fit = fit_power_law(lag, msd, xmin=lo, xmax=hi)
+    except ValueError:  # fewer than two lags
+        return None
+    return fit.exponent if fit.n_points >= 3 else None
 
 
 def analyse(trajectories: list[FoamTrajectory], t_min: float) -> dict:
