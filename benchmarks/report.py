@@ -93,7 +93,12 @@ def calculator_section(lines):
         "traffic per bubble per call. At N <= 1e4 everything sits in L2 and the loop is bound by the latency "
         "of sqrt/div and by unpredictable contact branches (~30 cycles per entry on this core); beyond, the "
         "Z-order numbering that `random_foam` gives the bubbles keeps partners close in memory, so the cost "
-        "grows only by the L3/DRAM share (1.46x from 1e3 to 1e6). JAX-MD's list carries ~270-380 entries per "
+        "grows only by the L3/DRAM share (1.46x from 1e3 to 1e6). A Hilbert curve, which goes from each cell to "
+        "a neighbouring one where the Z curve jumps at every level's boundary, was tried as the numbering and "
+        "not adopted: the same foams numbered along it cost 0.98-1.00x for the force kernel, get_forces and "
+        "the ripening Euler step at N = 1e3-1e5 and 1.00x for the step at 1e6 (`python "
+        "benchmarks/curve_order.py`, 5 alternated rounds, on the kernels of fd69d3f, benchmarks/results/curve_order.json); "
+        "a first look on a busier host had read 6% at 1e5, the host's load, not the curve. JAX-MD's list carries ~270-380 entries per "
         "bubble because it uses one cutoff (the largest sigma) for every pair; ASE's neighbor_list builds "
         "Python-level arrays of all pairs each call.",
         "",

@@ -37,7 +37,19 @@ def _vanishing_state(dim, seed, moved=0.0):
     vol = sphere_volume(radii, dim)
     atoms.calc = BubbleCalculator()
     touching = np.flatnonzero(atoms.calc.get_coordination(atoms) > 0)  # none a rattler
-    gone = rng.choice(touching, 5, replace=False)
+    # and no two touching each other, so that none is left a rattler by another's removal (that case,
+    # whose shares are one factor on every volume, not each contact's, is tested on its own below)
+    d = atoms.positions[:, None, :] - atoms.positions[None, :, :]
+    lengths = np.diag(box.H)
+    d[..., :dim] -= lengths[:dim] * np.rint(d[..., :dim] / lengths[:dim])
+    overlaps = np.linalg.norm(d, axis=2) < radii[:, None] + radii[None, :]
+    gone = []
+    for k in rng.permutation(touching):
+        if not overlaps[k, gone].any():
+            gone.append(k)
+        if len(gone) == 5:
+            break
+    gone = np.array(gone)
     vol[gone] = -1e-8 * vol[gone]  # the overshoot of one step: tiny
     return box, pos, radii, vol, nl, gone
 
