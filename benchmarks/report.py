@@ -993,7 +993,7 @@ def peers_section(lines):
         "37.7-41.5 in an interleaved A/B): its ratio fell as its one-thread time did (66 -> 61 ns). What FIRE "
         "adds to the kernel, its vector passes and rebuilds, goes only 13.6 -> 11.5 ns per bubble on 2 threads: "
         "the passes stream ~28 MB a step at N = 1e5 (counting the arrays each reads and writes) through the "
-        "shared L3. In the run at b6a4002 shown above, on a quiet host where one thread ran the unchanged "
+        "shared L3. In the run at b6a4002, on a quiet host where one thread ran the unchanged "
         "kernel 1.5-1.7x faster than at b5ba3c9, two threads gained less (the kernel 1.62x, FIRE 1.29x): a "
         "compute-bound loop (twelve independent multiply-add chains a thread) takes the same time on one "
         "thread and on two, so the two cores are not SMT siblings; what the threads share is the L3 and "
@@ -1027,10 +1027,22 @@ def peers_section(lines):
         "and 1.87x without. At 457bd35 FIRE's move pass reports its largest step instead of the list's "
         "exact excursion, which the loop bounds from it and computes only when the bound reaches the buffer "
         "(the same rebuilds, bit for bit the same run): the pass went 4.2 -> 2.2 ns per bubble on one "
-        "thread and 2.8 -> 1.4 on two at N = 1e5, measured alone. The run shown above, on the Zen 5 under "
+        "thread and 2.8 -> 1.4 on two at N = 1e5, measured alone. A run on the Zen 5 under "
         "load (the kernel on one thread 65 ns at N = 1e5, against 47 in the full run an hour before), gave "
         "FIRE 1.34x; the same FIRE timed in one process minutes later, 1 and 2 threads alternated (N = 1e5, "
-        "200 steps, two rounds), went 97 -> 44 and 88 -> 51 ns per bubble (2.2x and 1.7x).",
+        "200 steps, two rounds), went 97 -> 44 and 88 -> 51 ns per bubble (2.2x and 1.7x). In the "
+        "seventeenth session, at 30de792 (the kernels, FIRE and the Euler step of b6a4002), on a quiet host, "
+        "two runs gave the kernel 1.97x and 2.00x, get_forces 1.93x and 1.94x, FIRE 1.59x and 1.68x, the "
+        "Euler step 1.81x and 1.87x; shown above is the second, FIRE's the one row short of 1.7x. FIRE's own "
+        "loop (`optimize.fire_steps`, 200 steps at N = 1e5 from the state the row's run starts from, its "
+        "arrays copied) gained 1.96x in the same minutes (33.2 -> 16.9 ns per bubble). The row's run (a "
+        "fresh optimiser and calculator, then those 200 steps) took 20-24 ns per bubble on two threads "
+        "against 33.4-33.6 on one in four interleaved pairs, and the loop's share of it was the same on one "
+        "thread and 3-5 ns slower on two than the loop re-run on copies straight after: not explained (the "
+        "list's arrays as built or copied, and OMP_WAIT_POLICY=active, change nothing). A compute-bound loop "
+        "gave 2.0x throughout the session, while the memory-bound loops' two-thread times rose by up to ~30% "
+        "for stretches of seconds to minutes (the kernel 14.5 in the run shown, 17.2 ns per bubble in a run "
+        "minutes later) and their one-thread times stayed within ~2%.",
         step_parts_text(),
         "",
         "",
