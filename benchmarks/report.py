@@ -594,8 +594,10 @@ def earlier_runs_note(d: dict, value, fmt_value) -> str:
         r = load(name)
         v = None if r is None else value(r)
         if v is not None:
-            where = "this machine" if same_machine(r["machine"], d["machine"]) else column.split(", code of")[0]
-            parts.append(f"{fmt_value(v)} on the {where} at {r['machine'].get('commit', '?')}")
+            where = (
+                "this machine" if same_machine(r["machine"], d["machine"]) else "the " + column.split(", code of")[0]
+            )
+            parts.append(f"{fmt_value(v)} on {where} at {r['machine'].get('commit', '?')}")
     return f"; the earlier runs: {'; '.join(parts)}" if parts else ""
 
 
@@ -707,6 +709,7 @@ def peers_section(lines):
         "than the benchmark); this run's states, made afresh on its machine, stopped at max |F| = 1e-5 (N = "
         "1e3), 1.1e-3 (1e4) and 1e-3 (1e5), with the same list sizes as earlier runs' states ("
         f"{min(entries):.2f}-{max(entries):.2f} entries per bubble)."
+        + force_floor_text()
         + (
             f" {d.get('euler_rows', 'The Euler rows')}"
             + (" (and N = 1e6)" if "--million" in d["euler_command"] else "")
@@ -1047,6 +1050,27 @@ def peers_section(lines):
         "",
         "",
     ]
+
+
+def force_floor_text() -> str:
+    """What the peers' force differences from ours measure, from benchmarks/force_floor.py."""
+    d = load("force_floor.json")
+    if not d:
+        return ""
+    rows = {r["n"]: r for r in d["rows"]}
+    cells = "; ".join(
+        f"N = {short_n(n)}: ours {r['ase_foam kernel']:.1e}, (s - r)/s {r['float64, (s - r)/s']:.1e}, "
+        f"1 - r/s {r['float64, 1 - r/s']:.1e}"
+        for n, r in sorted(rows.items())
+    )
+    return (
+        " The exact peers' forces differ from ours by 1e-10 to 1e-11 of the largest force, which is "
+        "float64's floor on these states, not a difference of model: their net forces are sums of pair "
+        "forces up to a thousand times larger, and the separations' round-off shows at that level. Summed "
+        "in extended precision from the same positions and pairs, the forces are missed by the same "
+        f"amount by our kernel and by either float64 form of the overlap ({cells}; `python "
+        f"benchmarks/force_floor.py` at {d['machine'].get('commit', '?')})."
+    )
 
 
 def step_parts_text() -> str:
