@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 
 from common import machine, single_thread, write_json
 
@@ -112,12 +111,11 @@ def _orders(atoms):
 
 
 def _per_bubble(fn, n: int) -> float:
-    reps = max(10, 2_000_000 // n)
+    """ns per bubble of ``fn()``, warm, timed as peers.py times its rows."""
+    import peers
+
     fn()
-    t0 = time.perf_counter()
-    for _ in range(reps):
-        fn()
-    return 1e9 * (time.perf_counter() - t0) / (reps * n)
+    return 1e9 * peers._timed(lambda reps: [fn() for _ in range(reps)], max(10, 2_000_000 // n)) / n
 
 
 def measure(sizes, rounds: int, million: bool) -> dict:
@@ -128,6 +126,7 @@ def measure(sizes, rounds: int, million: bool) -> dict:
     for n in sizes:
         foams = _orders(peers.relaxed_state(n))
         calls = {k: peers.AseFoam(a) for k, a in foams.items()}
+        peers.ripening_window(foams["z"], 100)  # untimed: a process's first window took 2.7x the next (N = 1e3)
         times: dict = {}
         for _ in range(rounds):
             for key, c in calls.items():

@@ -57,9 +57,7 @@ def main() -> None:
         pos = atoms.positions
         radii = atoms.arrays["radii"]
         lengths = np.diag(atoms.cell.array)
-        off, par = ours.nl.offsets, ours.nl.partners
-        i = np.repeat(np.arange(n), np.diff(off))
-        j = par[: off[-1]].astype(np.int64)
+        i, j = ours.nl.pairs()
         exact = net_forces(pos, radii, lengths, i, j, np.longdouble, "(s - r)/s")
         scale = np.abs(exact).max()
         row = {"n": n, "max_force": float(scale)}

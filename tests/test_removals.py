@@ -24,6 +24,14 @@ def foam2d():
     return atoms
 
 
+def _distances(box, pos):
+    """Every pair's minimum-image distance, brute force (orthorhombic box; in 2D z = 0 against a length of 1)."""
+    d = pos[:, None, :] - pos[None, :, :]
+    lengths = np.diag(box.H)
+    d -= lengths * np.rint(d / lengths)
+    return np.linalg.norm(d, axis=2)
+
+
 def _vanishing_state(dim, seed, moved=0.0):
     """A dense foam, its list, and a few bubbles with contacts driven to a small negative volume."""
     atoms = random_foam(400 if dim == 3 else 200, phi=0.8, dim=dim, seed=seed)
@@ -39,10 +47,7 @@ def _vanishing_state(dim, seed, moved=0.0):
     touching = np.flatnonzero(atoms.calc.get_coordination(atoms) > 0)  # none a rattler
     # and no two touching each other, so that none is left a rattler by another's removal (that case,
     # whose shares are one factor on every volume, not each contact's, is tested on its own below)
-    d = atoms.positions[:, None, :] - atoms.positions[None, :, :]
-    lengths = np.diag(box.H)
-    d[..., :dim] -= lengths[:dim] * np.rint(d[..., :dim] / lengths[:dim])
-    overlaps = np.linalg.norm(d, axis=2) < radii[:, None] + radii[None, :]
+    overlaps = _distances(box, atoms.positions) < radii[:, None] + radii[None, :]
     gone = []
     for k in rng.permutation(touching):
         if not overlaps[k, gone].any():
@@ -57,10 +62,7 @@ def _vanishing_state(dim, seed, moved=0.0):
 def _with_rattlers(box, pos, radii, vol, gone, count):
     """``count`` of the vanishing bubbles replaced by rattlers: bubbles whose centre no other covers, shrunk to
     a = 1e-7 at the last state, so that they touch nothing."""
-    d = pos[:, None, :] - pos[None, :, :]
-    lengths = np.diag(box.H)
-    d -= lengths * np.rint(d / lengths)
-    gap = np.linalg.norm(d, axis=2) - radii[None, :]
+    gap = _distances(box, pos) - radii[None, :]
     np.fill_diagonal(gap, np.inf)
     free = np.setdiff1d(np.flatnonzero(gap.min(axis=1) > 1e-6), gone)
     radii, vol, gone = radii.copy(), vol.copy(), gone.copy()
